@@ -1,0 +1,33 @@
+"""ccd: control co-design with CasADi.
+
+Public API::
+
+    import ccd
+    result = ccd.solve("dual_tank", method="olccd")      # or method="rccd"
+    result.save("olccd.h5"); ccd.load("olccd.h5")
+
+Reference: A. L. Nash, H. C. Pangborn, N. Jain, "Robust Control Co-Design with
+Receding-Horizon MPC".
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from ccd import problems
+from ccd.errors import (
+    CCDError,
+    NotStabilizableError,
+    ProblemDefinitionError,
+    SolverFailure,
+    UnknownNameError,
+)
+from ccd.methods import method_names, solve
+from ccd.problem import Problem, Signal
+from ccd.result import Result, Schedule, Status, load
+
+__all__ = [
+    "__version__", "solve", "load", "method_names", "problems", "Problem", "Signal", "Result",
+    "Schedule", "Status", "CCDError", "ProblemDefinitionError", "UnknownNameError",
+    "SolverFailure", "NotStabilizableError",
+]

@@ -1,0 +1,186 @@
+"""Controllable/uncontrollable (Kalman) decomposition and discrete LQR.
+
+Alg. 1 of Nash, Pangborn, Jain "extracts the controllable subsystem" at every step: the dual
+tank's reservoir mass (more exactly the total mass M_f + M_r) is uncontrollable. Testing
+rank(ctrb(A, B)) is numerically fragile (its condition number reaches 1e14 as M_r -> 0), so
+the decomposition here is the orthogonal staircase (Rosenbrock; Varga 1981, the algorithm of
+SLICOT TB01UD and MATLAB ``ctrbf``) applied after diagonal scaling of states and inputs.
+SLICOT's TB01UD is not exposed by the slycot wheel, hence this implementation.
+
+With x = T z, z = [z_c; z_u]:
+
+    T^-1 A T = [[A_cc, A_cu], [0, A_uu]],   T^-1 B = [[B_c], [0]]
+
+and (A_cc, B_c) controllable with n_c = dim z_c.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ccd.errors import NotStabilizableError, ProblemDefinitionError
+
+__all__ = ["Decomposition", "controllable_decomposition", "dlqr", "check_stabilizable"]
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """Result of :func:`controllable_decomposition`.
+
+    Attributes
+    ----------
+    T : ndarray (n, n)
+        State transformation x = T z (columns: controllable directions first).
+    T_inv : ndarray (n, n)
+        Its inverse, z = T_inv x.
+    n_controllable : int
+        Dimension n_c of the controllable subspace.
+    """
+
+    T: np.ndarray
+    T_inv: np.ndarray
+    n_controllable: int
+
+    @property
+    def controllable_basis(self) -> np.ndarray:
+        """Columns spanning the controllable subspace (n, n_c)."""
+        return self.T[:, : self.n_controllable]
+
+    @property
+    def uncontrollable_left(self) -> np.ndarray:
+        """Rows v (n - n_c, n), unit norm, with v A^k B = 0 for all k: the quantities no input
+        moves (for the dual tank, the total mass M_f + M_r)."""
+        rows = self.T_inv[self.n_controllable:, :]
+        norms = np.linalg.norm(rows, axis=1, keepdims=True)
+        return rows / np.where(norms > 0, norms, 1.0)
+
+    def blocks(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Return (A_cc, A_cu, A_uu, B_c) in the decomposed coordinates."""
+        nc = self.n_controllable
+        At = self.T_inv @ A @ self.T
+        Bt = self.T_inv @ B
+        return At[:nc, :nc], At[:nc, nc:], At[nc:, nc:], Bt[:nc]
+
+
+def controllable_decomposition(A, B, x_scale=None, u_scale=None, tol: float = 1e-9
+                               ) -> Decomposition:
+    """Orthogonal staircase decomposition of (A, B) with diagonal scaling.
+
+    Parameters
+    ----------
+    A : array (n, n)
+    B : array (n, m)
+    x_scale, u_scale : array, optional
+        Typical magnitudes of states and inputs (positive); the staircase runs on
+        ``S_x^-1 A S_x``, ``S_x^-1 B S_u`` so that rank decisions compare like with like.
+    tol : float
+        Relative rank tolerance: a singular value below ``tol * ||[A_s, B_s]||`` counts as 0.
+
+    Returns
+    -------
+    Decomposition
+
+    Raises
+    ------
+    ProblemDefinitionError
+        On wrong shapes, non-finite entries or non-positive scales.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    n = A.shape[0]
+    if A.shape != (n, n) or B.ndim != 2 or B.shape[0] != n:
+        raise ProblemDefinitionError(
+            f"A has shape {A.shape} and B {B.shape}; expected (n, n) and (n, m)."
+        )
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise ProblemDefinitionError("A or B holds non-finite entries; cannot decompose.")
+    sx = np.ones(n) if x_scale is None else np.asarray(x_scale, float).reshape(-1)
+    su = np.ones(B.shape[1]) if u_scale is None else np.asarray(u_scale, float).reshape(-1)
+    if sx.size != n or su.size != B.shape[1] or np.any(sx <= 0) or np.any(su <= 0):
+        raise ProblemDefinitionError(
+            f"x_scale {sx.tolist()} / u_scale {su.tolist()}: expected {n} and {B.shape[1]} "
+            "positive numbers."
+        )
+    As = A * (sx[None, :] / sx[:, None])
+    Bs = B * (su[None, :] / sx[:, None])
+    thresh = tol * max(np.linalg.norm(np.hstack([As, Bs]), 2), np.finfo(float).tiny)
+
+    Z = np.eye(n)
+    nc = 0
+    block = Bs
+    while nc < n:
+        U, s, _ = np.linalg.svd(block, full_matrices=True)
+        r = int(np.sum(s > thresh))
+        if r == 0:
+            break
+        Z[:, nc:] = Z[:, nc:] @ U
+        nc_prev, nc = nc, nc + r
+        if nc == n:
+            break
+        block = (Z[:, nc:].T @ As @ Z[:, nc_prev:nc])
+    T = sx[:, None] * Z                 # x = S_x Z z
+    T_inv = Z.T / sx[None, :]          # z = Z' S_x^-1 x
+    return Decomposition(T=T, T_inv=T_inv, n_controllable=nc)
+
+
+def check_stabilizable(A, B, x_scale=None, u_scale=None, margin: float = 1e-9
+                       ) -> Decomposition:
+    """Check that every uncontrollable mode of (A, B) lies strictly inside the unit circle.
+
+    Returns
+    -------
+    Decomposition
+        The decomposition used for the check.
+
+    Raises
+    ------
+    NotStabilizableError
+        Listing the offending eigenvalues.
+    """
+    dec = controllable_decomposition(A, B, x_scale, u_scale)
+    _, _, A_uu, _ = dec.blocks(np.asarray(A, float), np.asarray(B, float))
+    if A_uu.size:
+        eig = np.linalg.eigvals(A_uu)
+        bad = eig[np.abs(eig) >= 1.0 - margin]
+        if bad.size:
+            raise NotStabilizableError(
+                f"(A, B) is not stabilisable: uncontrollable eigenvalue(s) "
+                f"{np.round(bad, 6).tolist()} on or outside the unit circle; extract the "
+                "controllable subsystem first (controllable_decomposition) or change the point."
+            )
+    return dec
+
+
+def dlqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete LQR gain for x+ = A x + B u minimising sum x'Qx + u'Ru, with u = -K x.
+
+    Parameters
+    ----------
+    A, B, Q, R : array
+        System and weights (Q symmetric positive semidefinite, R positive definite).
+
+    Returns
+    -------
+    K : ndarray (m, n)
+        Gain of ``u = -K x``.
+    P : ndarray (n, n)
+        Stabilising solution of the discrete algebraic Riccati equation (scipy).
+
+    Raises
+    ------
+    NotStabilizableError
+        When (A, B) is not stabilisable (checked before the Riccati solve) or the Riccati
+        solver fails.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    check_stabilizable(A, B)
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise NotStabilizableError(f"discrete Riccati equation failed: {exc}") from exc
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, P

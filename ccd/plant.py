@@ -1,0 +1,189 @@
+"""Plant integration: the one-step map over a sample, and its linearisation.
+
+The one-step map F(x, u, d, p) integrates dx/dt = f(x, u, d, p) over one sample tau with u and
+d held constant (zero-order hold). Its Jacobians give the exact discretisation of the local
+linear model used by the robust MPC (Nash, Pangborn, Jain, Alg. 1, "linearize ... discretize"):
+
+    F(x, u, d) ~ F(x_e, u_e, d_e) + A (x - x_e) + B (u - u_e) + E (d - d_e)
+
+The default integrator is fixed-step RK4 with ``substeps`` steps per sample: its cost is fixed
+and it differentiates cheaply. The dual tank's tank mode -(m_m - m_e)/M_r reaches about
+-4 1/s at M_r = 0.1 kg, so explicit Euler at 1 s diverges; RK4 at tau/20 is well inside its
+stability region (|h lambda| = 0.2 < 2.78). CasADi's ``cvodes`` (BDF, adaptive) is offered as a
+reference and for deployment runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from ccd.errors import ProblemDefinitionError, unknown_name
+from ccd.problem import Problem, _as_vector
+
+__all__ = ["Integrator", "one_step_map", "linearization", "path_function", "Linearization"]
+
+IntegratorName = Literal["rk4", "cvodes"]
+INTEGRATORS = ("rk4", "cvodes")
+
+
+@dataclass(frozen=True)
+class Integrator:
+    """How the one-step map is computed.
+
+    Parameters
+    ----------
+    method : {"rk4", "cvodes"}
+        Fixed-step RK4 (default) or CasADi's SUNDIALS CVODES.
+    substeps : int
+        RK4 steps per sample (default 20: see the module docstring).
+    rtol, atol : float
+        CVODES tolerances (relative, absolute).
+    """
+
+    method: IntegratorName = "rk4"
+    substeps: int = 20
+    rtol: float = 1e-10
+    atol: float = 1e-10
+
+    def __post_init__(self) -> None:
+        if self.method not in INTEGRATORS:
+            raise unknown_name("integrator", self.method, INTEGRATORS)
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ProblemDefinitionError(
+                f"substeps = {self.substeps!r}; expected an int >= 1 (RK4 steps per sample)."
+            )
+        for name in ("rtol", "atol"):
+            value = getattr(self, name)
+            if not value > 0:
+                raise ProblemDefinitionError(f"{name} = {value!r}; expected a positive tolerance.")
+
+
+def _symbols(problem: Problem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    return (ca.SX.sym("x", problem.n_x), ca.SX.sym("u", problem.n_u),
+            ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p))
+
+
+def one_step_map(problem: Problem, integrator: Integrator | str = "rk4") -> ca.Function:
+    """Build F(x, u, d, p) -> x_next over one sample with zero-order hold on u and d.
+
+    Parameters
+    ----------
+    problem : Problem
+        Supplies the dynamics and the sample time.
+    integrator : Integrator or {"rk4", "cvodes"}
+        Integration method.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``x, u, d, p``; output ``x_next``. Build it once and call it many times.
+    """
+    integ = Integrator(integrator) if isinstance(integrator, str) else integrator
+    x, u, d, p = _symbols(problem)
+    f = ca.Function("f", [x, u, d, p], [_as_vector(problem.dynamics(x, u, d, p))])
+    tau = problem.dt
+    if integ.method == "rk4":
+        h = tau / integ.substeps
+        xk = x
+        for _ in range(integ.substeps):
+            k1 = f(xk, u, d, p)
+            k2 = f(xk + h / 2 * k1, u, d, p)
+            k3 = f(xk + h / 2 * k2, u, d, p)
+            k4 = f(xk + h * k3, u, d, p)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("F", [x, u, d, p], [xk], ["x", "u", "d", "p"], ["x_next"])
+    # cvodes: a DAE with parameters (u, d, p) frozen over the sample.
+    q = ca.vertcat(u, d, p)
+    dae = {"x": x, "p": q, "ode": f(x, u, d, p)}
+    opts = {"abstol": integ.atol, "reltol": integ.rtol, "max_num_steps": 100000}
+    sim = ca.integrator("F_cvodes", "cvodes", dae, 0.0, tau, opts)
+    out = sim(x0=x, p=q)["xf"]
+    return ca.Function("F", [x, u, d, p], [out], ["x", "u", "d", "p"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Local affine model of the one-step map at (x_e, u_e, d_e).
+
+    ``x_next ~ x_e + g + A dx + B du + E dd`` with ``g = F(x_e, u_e, d_e) - x_e`` the affine
+    term (the point is not an equilibrium), and likewise for the path constraints
+    ``h ~ h_e + Hx dx + Hu du + Hd dd``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    g: np.ndarray
+    h: np.ndarray
+    Hx: np.ndarray
+    Hu: np.ndarray
+    Hd: np.ndarray
+
+
+def path_function(problem: Problem) -> ca.Function:
+    """Build h(x, u, d, p) -> path constraint column (empty when the problem has none)."""
+    x, u, d, p = _symbols(problem)
+    if problem.path is None:
+        h = ca.SX(0, 1)
+    else:
+        h = _as_vector(problem.path(x, u, d, p))
+    return ca.Function("h", [x, u, d, p], [h], ["x", "u", "d", "p"], ["h"])
+
+
+def linearization(problem: Problem, F: ca.Function) -> ca.Function:
+    """Build the function returning the local model of F and of the path constraints.
+
+    Parameters
+    ----------
+    problem : Problem
+        Supplies sizes and the path constraints.
+    F : casadi.Function
+        The one-step map of :func:`one_step_map`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, u, d, p) -> (g, A, B, E, h, Hx, Hu, Hd)``, see :class:`Linearization`.
+    """
+    x, u, d, p = _symbols(problem)
+    xn = F(x, u, d, p)
+    hf = path_function(problem)
+    h = hf(x, u, d, p)
+    outs = [xn - x, ca.jacobian(xn, x), ca.jacobian(xn, u), ca.jacobian(xn, d),
+            h, ca.jacobian(h, x), ca.jacobian(h, u), ca.jacobian(h, d)]
+    return ca.Function("lin", [x, u, d, p], outs, ["x", "u", "d", "p"],
+                       ["g", "A", "B", "E", "h", "Hx", "Hu", "Hd"])
+
+
+def linearize(lin: ca.Function, x, u, d, p) -> Linearization:
+    """Evaluate a function from :func:`linearization` into numpy arrays."""
+    g, A, B, E, h, Hx, Hu, Hd = (np.array(v) for v in lin(x, u, d, p))
+    return Linearization(A=A, B=B, E=E, g=g.ravel(), h=h.ravel(), Hx=Hx, Hu=Hu, Hd=Hd)
+
+
+def rollout(F: ca.Function, x0, U, D, p) -> np.ndarray:
+    """Simulate F from x0 under input and disturbance sequences (open loop).
+
+    Parameters
+    ----------
+    F : casadi.Function
+        One-step map.
+    x0 : array (n_x,)
+    U : array (n_steps, n_u)
+    D : array (n_steps, n_d)
+    p : array (n_p,)
+
+    Returns
+    -------
+    ndarray (n_steps + 1, n_x)
+    """
+    U = np.atleast_2d(U)
+    n = U.shape[0]
+    sim = F.mapaccum(n)
+    P = np.repeat(np.asarray(p, float).reshape(-1, 1), n, axis=1)
+    X = np.array(sim(np.asarray(x0, float), U.T, np.asarray(D, float).T, P))
+    return np.vstack([np.asarray(x0, float).reshape(1, -1), X.T])

@@ -1,0 +1,338 @@
+"""Results of a co-design method and their HDF5 file format (docs/file-format.md).
+
+A :class:`Result` holds plain numpy arrays with names and units, never CasADi objects, so that
+it pickles, compares and round-trips through :meth:`Result.save` / :func:`load`.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import os
+import platform
+import tempfile
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ccd.errors import CCDError, ProblemDefinitionError
+from ccd.problem import Problem
+
+__all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION"]
+
+FORMAT = "ccd-design"
+FORMAT_VERSION = 1
+
+
+class Status(enum.Enum):
+    """Outcome of a method."""
+
+    SUCCESS = "success"              # converged (IPOPT optimal; NOMAD mesh converged, feasible)
+    BUDGET = "budget"                # feasible design, evaluation/iteration budget spent
+    INFEASIBLE = "infeasible"        # no feasible design found
+    INTERRUPTED = "interrupted"      # Ctrl-C: best design found so far
+    FAILED = "failed"                # solver error
+
+    @property
+    def ok(self) -> bool:
+        """True when the result holds a feasible design."""
+        return self in (Status.SUCCESS, Status.BUDGET, Status.INTERRUPTED)
+
+
+_SUMMARY_ARRAYS = ("x_lb", "x_ub", "x0_lb", "x0_ub", "u_lb", "u_ub", "du_max", "w_lb", "w_ub",
+                   "p_lb", "p_ub", "d_nominal")
+_NAME_GROUPS = ("state", "input", "disturbance", "param")
+
+
+@dataclass(frozen=True)
+class ProblemSummary:
+    """What a result file records of its problem: names, units, bounds, nominal profile."""
+
+    name: str
+    options: dict
+    dt: float
+    n_steps: int
+    constants: dict
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    disturbance_names: tuple[str, ...]
+    param_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_units: tuple[str, ...]
+    disturbance_units: tuple[str, ...]
+    param_units: tuple[str, ...]
+    path_names: tuple[str, ...]
+    x_lb: np.ndarray
+    x_ub: np.ndarray
+    x0_lb: np.ndarray
+    x0_ub: np.ndarray
+    u_lb: np.ndarray
+    u_ub: np.ndarray
+    du_max: np.ndarray
+    w_lb: np.ndarray
+    w_ub: np.ndarray
+    p_lb: np.ndarray
+    p_ub: np.ndarray
+    d_nominal: np.ndarray
+
+    @classmethod
+    def from_problem(cls, problem: Problem, options: dict | None = None) -> ProblemSummary:
+        """Summarise a problem (``options``: the registry overrides that rebuild it)."""
+        def units(sigs):
+            return tuple(s.unit for s in sigs)
+        return cls(
+            name=problem.name, options=dict(options or {}), dt=problem.dt,
+            n_steps=problem.n_steps, constants=dict(problem.constants),
+            state_names=problem.names("states"), input_names=problem.names("inputs"),
+            disturbance_names=problem.names("disturbances"), param_names=problem.names("params"),
+            state_units=units(problem.states), input_units=units(problem.inputs),
+            disturbance_units=units(problem.disturbances), param_units=units(problem.params),
+            path_names=problem.path_names,
+            x_lb=problem.lb("states"), x_ub=problem.ub("states"),
+            x0_lb=problem.x0_lb, x0_ub=problem.x0_ub,
+            u_lb=problem.lb("inputs"), u_ub=problem.ub("inputs"), du_max=problem.du_max,
+            w_lb=np.array(problem.w_lb), w_ub=np.array(problem.w_ub),
+            p_lb=problem.lb("params"), p_ub=problem.ub("params"),
+            d_nominal=np.array(problem.d_nominal),
+        )
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """rCCD output: per-step feedforward and feedback, deployed without optimisation.
+
+    ``u_k = clip(c_k + K_k (x_k - x_e_k) + u_e_k, u_lb, u_ub)`` (Alg. 1, line 17).
+    Arrays: c (n_steps, n_u), K (n_steps, n_u, n_x) full-state gains, x_e (n_steps, n_x),
+    u_e (n_steps, n_u).
+    """
+
+    c: np.ndarray
+    K: np.ndarray
+    x_e: np.ndarray
+    u_e: np.ndarray
+
+    def input(self, k: int, x: np.ndarray, u_lb: np.ndarray, u_ub: np.ndarray) -> np.ndarray:
+        """The deployed input at step k for measured state x."""
+        u = self.c[k] + self.K[k] @ (np.asarray(x) - self.x_e[k]) + self.u_e[k]
+        return np.clip(u, u_lb, u_ub)
+
+
+@dataclass(frozen=True)
+class Result:
+    """Outcome of ``ccd.solve``.
+
+    Attributes
+    ----------
+    method : str
+        ``"olccd"`` or ``"rccd"`` (or a registered method).
+    status : Status
+    message : str
+    objective : float
+        J(p*, x0*) (for the dual tank: M_sys in kg).
+    p, x0, u0 : ndarray
+        Design parameters, initial state and the input before the first step.
+    t, x, u, d : ndarray
+        Trajectory the design was computed for: t (n_steps+1), x (n_steps+1, n_x),
+        u (n_steps, n_u), d (n_steps, n_d).
+    problem : ProblemSummary
+    schedule : Schedule or None
+        rCCD only.
+    stats : dict
+        Solver statistics (JSON-serialisable values).
+    provenance : dict
+        Versions and time of creation.
+    """
+
+    method: str
+    status: Status
+    message: str
+    objective: float
+    p: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    problem: ProblemSummary
+    schedule: Schedule | None = None
+    stats: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def design(self) -> dict[str, float]:
+        """Design parameters by name."""
+        return dict(zip(self.problem.param_names, map(float, self.p), strict=True))
+
+    @property
+    def initial_state(self) -> dict[str, float]:
+        """Initial state by name."""
+        return dict(zip(self.problem.state_names, map(float, self.x0), strict=True))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the result to an HDF5 file, whole or not at all.
+
+        The file is written under a temporary name in the target folder and renamed into
+        place; on any error the temporary file is removed and the target is untouched.
+        """
+        path = Path(path)
+        if path.is_dir():
+            raise ProblemDefinitionError(f"save path {str(path)!r} is a folder; expected a file.")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            with h5py.File(tmp, "w") as f:
+                _write(f, self)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+
+def provenance() -> dict:
+    """Versions of ccd and of the solvers, the Python version and the time."""
+    import casadi
+    import scipy
+
+    from ccd import __version__
+    try:
+        import PyNomad
+        nomad = str(PyNomad.version() or "4")
+    except Exception:  # optional at import time
+        nomad = "unavailable"
+    import datetime as _dt
+    return {
+        "ccd_version": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+        "scipy": scipy.__version__, "h5py": h5py.__version__, "nomad": nomad,
+        "python": platform.python_version(),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
+def _str_array(values) -> np.ndarray:
+    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+
+
+def _write(f: h5py.File, r: Result) -> None:
+    from ccd import __version__
+    f.attrs.update({
+        "format": FORMAT, "format_version": FORMAT_VERSION, "method": r.method,
+        "problem": r.problem.name, "objective": float(r.objective), "status": r.status.value,
+        "message": r.message, "ccd_version": __version__,
+        "stats_json": json.dumps(r.stats, default=_json_default),
+        "provenance_json": json.dumps(r.provenance, default=_json_default),
+    })
+    s = r.problem
+    g = f.create_group("problem")
+    g.attrs.update({"dt": s.dt, "n_steps": s.n_steps, "options_json": json.dumps(s.options)})
+    for key, value in s.constants.items():
+        g.attrs[key] = value
+    g.attrs["constants"] = _str_array(s.constants)
+    for grp in _NAME_GROUPS:
+        g.create_dataset(f"{grp}_names", data=_str_array(getattr(s, f"{grp}_names")))
+        g.create_dataset(f"{grp}_units", data=_str_array(getattr(s, f"{grp}_units")))
+    g.create_dataset("path_names", data=_str_array(s.path_names))
+    for key in _SUMMARY_ARRAYS:
+        g.create_dataset(key, data=np.asarray(getattr(s, key), float))
+    g = f.create_group("design")
+    for key in ("p", "x0", "u0"):
+        g.create_dataset(key, data=np.asarray(getattr(r, key), float))
+    g = f.create_group("trajectory")
+    for key in ("t", "x", "u", "d"):
+        g.create_dataset(key, data=np.asarray(getattr(r, key), float))
+    if r.schedule is not None:
+        g = f.create_group("schedule")
+        for key in ("c", "K", "x_e", "u_e"):
+            g.create_dataset(key, data=np.asarray(getattr(r.schedule, key), float))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    return str(obj)
+
+
+def load(path: str | os.PathLike) -> Result:
+    """Read a result written by :meth:`Result.save`.
+
+    Raises
+    ------
+    CCDError
+        If the file is not a ccd design file or has an unsupported format version.
+    FileNotFoundError
+        If the file does not exist.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such result file: {str(path)!r}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise CCDError(f"{str(path)!r} is not an HDF5 file: {exc}") from exc
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            raise CCDError(
+                f"{str(path)!r} has format {f.attrs.get('format')!r}; expected {FORMAT!r}."
+            )
+        version = int(f.attrs.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise CCDError(
+                f"{str(path)!r} has format_version {version}; this ccd reads {FORMAT_VERSION}."
+            )
+        g = f["problem"]
+        strs = {}
+        for grp in _NAME_GROUPS:
+            for kind in ("names", "units"):
+                strs[f"{grp}_{kind}"] = tuple(v.decode() if isinstance(v, bytes) else str(v)
+                                              for v in g[f"{grp}_{kind}"][()])
+        path_names = tuple(v.decode() if isinstance(v, bytes) else str(v)
+                           for v in g["path_names"][()])
+        const_names = [v.decode() if isinstance(v, bytes) else str(v)
+                       for v in g.attrs["constants"]]
+        summary = ProblemSummary(
+            name=str(f.attrs["problem"]), options=json.loads(g.attrs["options_json"]),
+            dt=float(g.attrs["dt"]), n_steps=int(g.attrs["n_steps"]),
+            constants={k: float(g.attrs[k]) for k in const_names}, path_names=path_names,
+            **strs, **{k: g[k][()] for k in _SUMMARY_ARRAYS},
+        )
+        schedule = None
+        if "schedule" in f:
+            schedule = Schedule(**{k: f["schedule"][k][()] for k in ("c", "K", "x_e", "u_e")})
+        return Result(
+            method=str(f.attrs["method"]), status=Status(str(f.attrs["status"])),
+            message=str(f.attrs["message"]), objective=float(f.attrs["objective"]),
+            **{k: f["design"][k][()] for k in ("p", "x0", "u0")},
+            **{k: f["trajectory"][k][()] for k in ("t", "x", "u", "d")},
+            problem=summary, schedule=schedule,
+            stats=json.loads(f.attrs["stats_json"]),
+            provenance=json.loads(f.attrs["provenance_json"]),
+        )
+
+
+def results_equal(a: Result, b: Result) -> bool:
+    """Field-by-field equality with arrays compared exactly (used by round-trip tests)."""
+    for fld in fields(Result):
+        va, vb = getattr(a, fld.name), getattr(b, fld.name)
+        if not _equal(va, vb):
+            return False
+    return True
+
+
+def _equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    if isinstance(a, ProblemSummary | Schedule):
+        return type(a) is type(b) and all(
+            _equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+    if isinstance(a, tuple | list) and isinstance(b, tuple | list):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
