@@ -231,6 +231,14 @@ class Problem:
         object.__setattr__(self, "path_names", tuple(self.path_names))
         self._check_functions()
 
+    def _midpoint(self, group: str) -> np.ndarray:
+        sigs = self._group(group)
+        lo = np.array([s.init_lb if group == "states" else s.lb for s in sigs])
+        hi = np.array([s.init_ub if group == "states" else s.ub for s in sigs])
+        lo_f = np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0))
+        hi_f = np.where(np.isfinite(hi), hi, lo_f)
+        return 0.5 * (lo_f + hi_f)
+
     def _check_profile(self, label: str, value: Any) -> np.ndarray:
         arr = _frozen_array(value, label, (self.n_steps, len(self.disturbances)))
         lb = np.array([s.lb for s in self.disturbances])
@@ -259,6 +267,15 @@ class Problem:
             raise ProblemDefinitionError(
                 f"dynamics returned shape {getattr(xdot, 'shape', type(xdot))}; "
                 f"expected ({self.n_x}, 1), one derivative per state."
+            )
+        mid = [self._midpoint(g) for g in ("states", "inputs")]
+        value = np.array(ca.Function("f", [x, u, d, p], [xdot])(
+            mid[0], mid[1], self.d_nominal[0], self._midpoint("params")))
+        if not np.all(np.isfinite(value)):
+            raise ProblemDefinitionError(
+                f"dynamics returned non-finite values {value.ravel().tolist()} at a point inside "
+                "the bounds; a math.* or float() call on a CasADi symbol gives NaN silently: "
+                "use casadi functions (ca.exp, ca.sqrt, ...)."
             )
         try:
             obj = self.objective(p, x)

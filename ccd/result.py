@@ -200,10 +200,10 @@ def provenance() -> dict:
     import scipy
 
     from ccd import __version__
+    from importlib.metadata import PackageNotFoundError, version
     try:
-        import PyNomad
-        nomad = str(PyNomad.version() or "4")
-    except Exception:  # optional at import time
+        nomad = version("PyNomadBBO")
+    except PackageNotFoundError:
         nomad = "unavailable"
     import datetime as _dt
     return {

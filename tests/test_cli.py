@@ -1,0 +1,26 @@
+import ccd
+from ccd.cli import main
+
+
+def test_problems_lists_dual_tank(capsys):
+    assert main(["problems"]) == 0
+    assert "dual_tank" in capsys.readouterr().out
+
+
+def test_solve_and_show(tmp_path, capsys):
+    out = tmp_path / "ol.h5"
+    assert main(["solve", "dual_tank", "--method", "olccd", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "C_c" in text and "J*" in text and "2.81" in text
+    assert ccd.load(out).method == "olccd"
+    assert main(["show", str(out)]) == 0
+    assert "M_r,0" in capsys.readouterr().out
+
+
+def test_errors_are_one_line_and_nonzero(capsys):
+    assert main(["solve", "dual_tnk", "--method", "olccd"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Did you mean 'dual_tank'" in err
+    assert main(["solve", "dual_tank", "--method", "olccd", "-o", "bogus=1"]) == 2
+    assert "unknown option 'bogus'" in capsys.readouterr().err
+    assert main(["show", "/nonexistent/x.h5"]) == 2

@@ -1,0 +1,107 @@
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import ccd
+from ccd.linalg import check_stabilizable, controllable_decomposition, dlqr
+from ccd.plant import linearize
+from tests.strategies import dual_tank_points
+
+PROBLEM = ccd.problems.get("dual_tank")
+X_SCALE = np.array([1.0, 1.0, 5.0, 40.0, 40.0])
+U_SCALE = np.array([0.1, 0.3])
+
+
+@given(dual_tank_points(PROBLEM))
+def test_dual_tank_has_four_controllable_states_and_total_mass_uncontrollable(maps, point):
+    x, u, d, p = point
+    # Keep the loop flowing (m_m > m_e) and T_c != T_r: at m_m = m_e and T_c = T_r the T_r mode
+    # genuinely loses controllability (tested separately below).
+    u = np.array([max(u[0], 0.005), max(u[1], 0.02)])
+    x = x.copy()
+    if abs(x[3] - x[4]) < 0.5:
+        x[4] = x[3] + 1.0 if x[3] < 40 else x[3] - 1.0
+    lin = linearize(maps["lin"], x, u, d, p)
+    dec = controllable_decomposition(lin.A, lin.B, X_SCALE, U_SCALE)
+    assert dec.n_controllable == 4
+    v = dec.uncontrollable_left[0]
+    v = v * np.sign(v[0])
+    assert np.allclose(v, np.array([1, 1, 0, 0, 0]) / np.sqrt(2), atol=1e-8)
+    # the decomposition is what it says: zero blocks below the controllable part
+    At = dec.T_inv @ lin.A @ dec.T
+    Bt = dec.T_inv @ lin.B
+    assert np.max(np.abs(At[4:, :4])) < 1e-9 * np.abs(At).max()
+    assert np.max(np.abs(Bt[4:])) < 1e-9 * np.abs(Bt).max()
+
+
+def test_t_r_loses_controllability_at_zero_loop_flow(maps):
+    # m_f + m_r = m_e and T_c = T_r: nothing moves T_r (dT_r/dt = 0 for every input change
+    # to first order is false, but its mode decouples); the staircase must see fewer states.
+    d = np.array([4.0, 0.0, 2.2e-3])
+    x = np.array([0.3, 0.1, 47.0, 30.0, 30.0])
+    u = np.array([0.0, 2.2e-3])
+    lin = linearize(maps["lin"], x, u, d, np.array([5, 5, 20, 4.5]))
+    dec = controllable_decomposition(lin.A, lin.B, X_SCALE, U_SCALE)
+    assert dec.n_controllable < 5
+
+
+@st.composite
+def systems_with_uncontrollable_block(draw):
+    n_c = draw(st.integers(1, 4))
+    n_u = draw(st.integers(0, 3))
+    m = draw(st.integers(1, 2))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    n = n_c + n_u
+    Acc = rng.normal(size=(n_c, n_c))
+    Bc = rng.normal(size=(n_c, m))
+    Acu = rng.normal(size=(n_c, n_u))
+    Auu = rng.normal(size=(n_u, n_u))
+    At = np.block([[Acc, Acu], [np.zeros((n_u, n_c)), Auu]])
+    Bt = np.vstack([Bc, np.zeros((n_u, m))])
+    # a well-conditioned but non-orthogonal change of basis, and badly scaled states
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    S = np.diag(10.0 ** rng.uniform(-2, 2, size=n))
+    T = S @ Q @ (np.eye(n) + 0.3 * np.triu(rng.normal(size=(n, n)), 1))
+    A = T @ At @ np.linalg.inv(T)
+    B = T @ Bt
+    return A, B, n_c, T[:, :n_c], np.diag(S)
+
+
+@given(systems_with_uncontrollable_block())
+def test_staircase_recovers_known_controllable_dimension(system):
+    A, B, n_c, basis, scale = system
+    dec = controllable_decomposition(A, B, x_scale=scale)
+    assert dec.n_controllable == n_c
+    # same subspace: projecting the true basis on the found one loses nothing
+    Qf, _ = np.linalg.qr(dec.controllable_basis / scale[:, None])
+    Qt, _ = np.linalg.qr(basis / scale[:, None])
+    assert np.linalg.norm(Qt - Qf @ (Qf.T @ Qt)) < 1e-6
+
+
+def test_dlqr_matches_riccati_and_stabilises():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(3, 3))
+    B = rng.normal(size=(3, 1))
+    K, P = dlqr(A, B, np.eye(3), np.eye(1))
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1
+    # P solves the DARE
+    res = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(1 + B.T @ P @ B, B.T @ P @ A) + np.eye(3)
+    assert np.max(np.abs(res)) < 1e-8 * np.abs(P).max()
+
+
+def test_unstabilisable_pair_raises_a_clear_error():
+    A = np.diag([0.5, 1.2])
+    B = np.array([[1.0], [0.0]])
+    with pytest.raises(ccd.NotStabilizableError, match=r"not stabilisable.*1\.2"):
+        dlqr(A, B, np.eye(2), np.eye(1))
+    # stable uncontrollable mode is fine
+    check_stabilizable(np.diag([1.5, 0.3]), B)
+
+
+def test_decomposition_rejects_bad_shapes():
+    with pytest.raises(ccd.ProblemDefinitionError, match="shape"):
+        controllable_decomposition(np.eye(2), np.ones((3, 1)))
+    with pytest.raises(ccd.ProblemDefinitionError, match="positive"):
+        controllable_decomposition(np.eye(2), np.ones((2, 1)), x_scale=[1, -1])

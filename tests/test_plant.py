@@ -1,0 +1,77 @@
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ccd.plant import linearize, rollout
+from tests.strategies import dual_tank_points
+
+import ccd
+
+PROBLEM = ccd.problems.get("dual_tank")
+
+
+@given(dual_tank_points(PROBLEM))
+def test_jacobians_match_central_differences(maps, point):
+    x, u, d, p = point
+    lin = linearize(maps["lin"], x, u, d, p)
+    F = maps["F"]
+
+    def fd(which, base):
+        cols = []
+        for j in range(base.size):
+            h = 1e-6 * max(1.0, abs(base[j]))
+            args_p = [x, u, d, p]
+            args_m = [x, u, d, p]
+            e = np.zeros(base.size)
+            e[j] = h
+            args_p[which] = base + e
+            args_m[which] = base - e
+            cols.append((np.array(F(*args_p)) - np.array(F(*args_m))).ravel() / (2 * h))
+        return np.column_stack(cols)
+
+    for which, base, J in ((0, x, lin.A), (1, u, lin.B), (2, d, lin.E)):
+        num = fd(which, base)
+        scale = np.maximum(np.abs(J), 1e-3 * np.abs(J).max())
+        assert np.max(np.abs(num - J) / scale) < 1e-4, (which, num, J)
+    # Affine term is the step itself
+    assert np.allclose(lin.g, np.array(F(x, u, d, p)).ravel() - x, rtol=0, atol=1e-12)
+
+
+@given(dual_tank_points(PROBLEM))
+def test_rk4_agrees_with_cvodes(maps, point):
+    x, u, d, p = point
+    a = np.array(maps["F"](x, u, d, p)).ravel()
+    b = np.array(maps["Fc"](x, u, d, p)).ravel()
+    assert np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3)) < 1e-6
+
+
+@given(st.integers(0, 2**32 - 1), dual_tank_points(PROBLEM))
+def test_total_mass_plus_exit_integral_is_conserved(maps, seed, point):
+    x0, _, _, p = point
+    rng = np.random.default_rng(seed)
+    n = 30
+    U = rng.uniform(PROBLEM.lb("inputs"), PROBLEM.ub("inputs"), size=(n, 2))
+    D = PROBLEM.d_nominal[:n] + rng.uniform(PROBLEM.w_lb, PROBLEM.w_ub, size=(n, 3))
+    for F in (maps["F"],):
+        X = rollout(F, x0, U, D, p)
+        exited = np.concatenate([[0.0], np.cumsum(D[:, 2] * PROBLEM.dt)])
+        invariant = X[:, 0] + X[:, 1] + exited
+        assert np.max(np.abs(invariant - invariant[0])) < 1e-12 * max(1, abs(invariant[0])) * n
+
+
+def test_cvodes_conserves_mass_too(maps):
+    x0 = np.array([0.5, 0.3, 47.0, 30.0, 25.0])
+    U = np.tile([0.01, 0.1], (10, 1))
+    X = rollout(maps["Fc"], x0, U, PROBLEM.d_nominal[:10], np.array([5, 5, 20, 4.5]))
+    total = X[:, 0] + X[:, 1] + np.concatenate([[0], np.cumsum(PROBLEM.d_nominal[:10, 2])])
+    assert np.max(np.abs(total - total[0])) < 1e-9
+
+
+def test_unknown_integrator_is_named():
+    import pytest
+
+    from ccd.plant import Integrator
+    with pytest.raises(ccd.UnknownNameError, match="cvode.*Did you mean 'cvodes'"):
+        Integrator("cvode")
+    with pytest.raises(ccd.ProblemDefinitionError, match="substeps"):
+        Integrator("rk4", 0)

@@ -1,0 +1,75 @@
+import h5py
+import numpy as np
+import pytest
+
+import ccd
+from ccd.result import results_equal
+
+
+def test_save_load_round_trip(tmp_path, olccd_result):
+    path = olccd_result.save(tmp_path / "ol.h5")
+    back = ccd.load(path)
+    assert results_equal(back, olccd_result)
+    assert back.design == olccd_result.design
+
+
+def test_file_layout_is_documented_one(tmp_path, olccd_result):
+    path = olccd_result.save(tmp_path / "ol.h5")
+    with h5py.File(path) as f:
+        assert f.attrs["format"] == "ccd-design" and f.attrs["format_version"] == 1
+        assert f.attrs["method"] == "olccd" and f.attrs["problem"] == "dual_tank"
+        for key in ("objective", "status", "ccd_version"):
+            assert key in f.attrs
+        assert f["problem"].attrs["c_p"] == 4.18
+        assert [s.decode() for s in f["problem/state_names"][()]] == [
+            "M_f", "M_r", "T_h", "T_c", "T_r"]
+        assert f["problem/d_nominal"].shape == (100, 3)
+        assert f["design/p"].shape == (4,) and f["design/x0"].shape == (5,)
+        assert f["design/u0"].shape == (2,)
+        assert f["trajectory/t"].shape == (101,) and f["trajectory/x"].shape == (101, 5)
+        assert f["trajectory/u"].shape == (100, 2) and f["trajectory/d"].shape == (100, 3)
+        assert "schedule" not in f
+
+
+def test_failed_save_leaves_no_file(tmp_path, olccd_result, monkeypatch):
+    import ccd.result as mod
+
+    def boom(f, r):
+        f.create_group("design")
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(mod, "_write", boom)
+    target = tmp_path / "ol.h5"
+    with pytest.raises(RuntimeError, match="disk full"):
+        olccd_result.save(target)
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_save_keeps_previous_file(tmp_path, olccd_result, monkeypatch):
+    import ccd.result as mod
+    target = olccd_result.save(tmp_path / "ol.h5")
+    before = target.read_bytes()
+    monkeypatch.setattr(mod, "_write", lambda f, r: (_ for _ in ()).throw(OSError("io")))
+    with pytest.raises(OSError):
+        olccd_result.save(target)
+    assert target.read_bytes() == before
+
+
+def test_load_rejects_other_files(tmp_path):
+    other = tmp_path / "x.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "something"
+    with pytest.raises(ccd.CCDError, match="format 'something'"):
+        ccd.load(other)
+    (tmp_path / "t.txt").write_text("hi")
+    with pytest.raises(ccd.CCDError, match="not an HDF5"):
+        ccd.load(tmp_path / "t.txt")
+    with pytest.raises(FileNotFoundError):
+        ccd.load(tmp_path / "missing.h5")
+
+
+def test_result_is_plain_data(olccd_result):
+    import pickle
+    back = pickle.loads(pickle.dumps(olccd_result))
+    assert results_equal(back, olccd_result)
+    assert isinstance(olccd_result.x, np.ndarray)
