@@ -24,7 +24,8 @@ import numpy as np
 from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.problem import Problem, _as_vector
 
-__all__ = ["Integrator", "one_step_map", "linearization", "path_function", "Linearization"]
+__all__ = ["Integrator", "one_step_map", "linearization", "linearize", "path_function",
+           "Linearization", "Packed", "rollout"]
 
 IntegratorName = Literal["rk4", "cvodes"]
 INTEGRATORS = ("rk4", "cvodes")
@@ -159,9 +160,13 @@ def linearization(problem: Problem, F: ca.Function) -> ca.Function:
                        ["g", "A", "B", "E", "h", "Hx", "Hu", "Hd"])
 
 
-def linearize(lin: ca.Function, x, u, d, p) -> Linearization:
-    """Evaluate a function from :func:`linearization` into numpy arrays."""
-    g, A, B, E, h, Hx, Hu, Hd = (np.array(v) for v in lin(x, u, d, p))
+def linearize(lin, x, u, d, p) -> Linearization:
+    """Evaluate a function from :func:`linearization` (or its :class:`Packed` form) into
+    numpy arrays."""
+    if isinstance(lin, Packed):
+        g, A, B, E, h, Hx, Hu, Hd = lin(x, u, d, p)
+    else:
+        g, A, B, E, h, Hx, Hu, Hd = (np.array(v) for v in lin(x, u, d, p))
     return Linearization(A=A, B=B, E=E, g=g.ravel(), h=h.ravel(), Hx=Hx, Hu=Hu, Hd=Hd)
 
 
@@ -187,3 +192,40 @@ def rollout(F: ca.Function, x0, U, D, p) -> np.ndarray:
     P = np.repeat(np.asarray(p, float).reshape(-1, 1), n, axis=1)
     X = np.array(sim(np.asarray(x0, float), U.T, np.asarray(D, float).T, P))
     return np.vstack([np.asarray(x0, float).reshape(1, -1), X.T])
+
+
+class Packed:
+    """A CasADi Function called with one flat input and one flat output.
+
+    Every numpy <-> CasADi conversion costs tens of microseconds whatever its size, so the hot
+    path (one call per mission step per function) packs all inputs into one vector and reads
+    all outputs from one vector. ``Packed(fn)(a, b, ...)`` returns the outputs as numpy arrays
+    of fn's shapes (column-major, like CasADi).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        sym = ca.SX if fn.is_a("SXFunction") else ca.MX
+        self.in_shapes = [fn.size_in(i) for i in range(fn.n_in())]
+        self.out_shapes = [fn.size_out(i) for i in range(fn.n_out())]
+        n_in = sum(r * c for r, c in self.in_shapes)
+        z = sym.sym("z", n_in)
+        pieces, offset = [], 0
+        for r, c in self.in_shapes:
+            pieces.append(ca.reshape(z[offset:offset + r * c], r, c))
+            offset += r * c
+        outs = fn(*pieces)
+        outs = [outs] if not isinstance(outs, list | tuple) else outs
+        flat = ca.vertcat(*(ca.vec(ca.densify(o)) for o in outs))
+        self.fn = ca.Function(f"{fn.name()}_packed", [z], [flat])
+        self._splits = np.cumsum([r * c for r, c in self.out_shapes])[:-1]
+        self.source = fn
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        z = np.concatenate([np.asarray(a, float).reshape(-1, order="F") for a in args])
+        flat = np.asarray(self.fn(z.tolist()).nonzeros())
+        return [part.reshape(shape, order="F") for part, shape in
+                zip(np.split(flat, self._splits), self.out_shapes, strict=True)]
+
+    def stats(self) -> dict:
+        """Statistics of the last call (for an embedded solver: its success and status)."""
+        return self.fn.stats()

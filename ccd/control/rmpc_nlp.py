@@ -1,0 +1,81 @@
+"""Reference path of the robust MPC: the robust problem as an NLP in CasADi Opti, solved by
+IPOPT (the paper's YALMIP + IPOPT route).
+
+It shares the model (``symbolic_rows``: forward simulation of the linear model) with the QP
+path but not the solver: the robust counterpart of each row is imposed as the nonlinear
+constraints z(C, w_c) -+ |dz/dW| r inside the bounds, and IPOPT solves it. Tests check that the
+QP path and this one agree; ``bench/run.py`` times both. Only ``tube="horizon"``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ccd.errors import ProblemDefinitionError
+
+__all__ = ["RobustMPCNLP"]
+
+BIG = 1e20  # IPOPT's infinity is 1e19: rows past the mission's end get these bounds
+
+
+class RobustMPCNLP:
+    """Opti formulation of Eq. 5 with parameters, built once per controller."""
+
+    def __init__(self, mpc) -> None:
+        from ccd.control.rmpc import symbolic_rows
+        if mpc.options.tube != "horizon":
+            raise ProblemDefinitionError(
+                "solver='ipopt' (the NLP reference) supports tube='horizon' only; "
+                "use solver='qpoases' for tube='mission'."
+            )
+        pr, N = mpc.problem, mpc.N
+        opti = ca.Opti()
+        C = opti.variable(pr.n_u, N)
+        n, m, nd, nh = pr.n_x, pr.n_u, pr.n_d, max(pr.n_path, 1)
+        shapes = {"A": (n, n), "B": (n, m), "E": (n, nd), "g": (n, 1), "K": (m, n),
+                  "dd": (nd, N), "x_e": (n, 1), "u_e": (m, 1), "u_prev": (m, 1),
+                  "h": (nh, 1), "Hx": (nh, n), "Hu": (nh, m), "Hd": (nh, nd)}
+        par = {k: opti.parameter(*shape) for k, shape in shapes.items()}
+        lb = opti.parameter(mpc.rows.lb.size)
+        ub = opti.parameter(mpc.rows.lb.size)
+        W = ca.MX.sym("W", nd, N)
+        z = symbolic_rows(mpc, C, W, ca.DM.zeros(n), ca.DM.zeros(m), par)
+        w_vec = ca.vec(W)
+        Zw = ca.jacobian(z, w_vec)
+        z_nom = ca.substitute(z, w_vec, ca.DM(np.tile(mpc.w_c, N)))
+        margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(mpc.w_r, N)))
+        s = ca.DM(mpc.rows.scale)
+        opti.subject_to((z_nom - margin) / s >= lb)
+        opti.subject_to((z_nom + margin) / s <= ub)
+        r_sqrt = ca.DM(np.sqrt(mpc.R_cost))
+        opti.minimize(sum(ca.sumsqr(r_sqrt * C[:, i]) for i in range(N)))
+        opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes"},
+                    {"print_level": 0, "tol": 1e-12, "max_iter": 500,
+                     "bound_relax_factor": 0.0})
+        self.opti, self.C, self.par, self.lb, self.ub, self.mpc = opti, C, par, lb, ub, mpc
+
+    def solve(self, values: dict, n_active: int):
+        """Solve one step; returns (C stacked like the QP's, success, status)."""
+        mpc, opti = self.mpc, self.opti
+        rows = mpc.rows
+        for key, value in values.items():
+            opti.set_value(self.par[key], np.asarray(value, float).reshape(self.par[key].shape))
+        inactive = rows.step > np.where(rows.kind == 0, n_active, n_active - 1)
+        opti.set_value(self.lb, np.where(inactive | ~np.isfinite(rows.lb), -BIG, rows.lb)
+                       / rows.scale)
+        opti.set_value(self.ub, np.where(inactive | ~np.isfinite(rows.ub), BIG, rows.ub)
+                       / rows.scale)
+        try:
+            sol = opti.solve()
+            C = np.array(sol.value(self.C)).reshape(self.C.shape, order="F")
+            stats = sol.stats()
+        except RuntimeError:
+            stats = opti.stats()
+            try:
+                C = np.array(opti.debug.value(self.C)).reshape(self.C.shape, order="F")
+            except RuntimeError:
+                C = None
+        status = str(stats.get("return_status", "unknown"))
+        flat = None if C is None else C.reshape(-1, order="F")
+        return flat, bool(stats.get("success", False)), status

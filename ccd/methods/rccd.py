@@ -1,0 +1,449 @@
+"""Robust control co-design (rCCD, Nash, Pangborn, Jain, Alg. 1).
+
+Outer loop: NOMAD 4 (mesh adaptive direct search, through PyNomadBBO) over the decision vector
+z = (p, x_0, u_0) inside its bounds, minimising J(p, x_0) (plus the problem's tie-break).
+Inner loop, one evaluation: for k = 0 .. n_t - 1 run the robust MPC step (linearise at
+(x_k, u_{k-1}, d_k), extract the controllable subsystem, LQR gain, tightened QP), apply
+u_k = c_0 + u_e, simulate the nonlinear plant with the nominal disturbance to x_{k+1} and require
+x_{k+1} in X. The evaluation stops at the first infeasible step.
+
+Constraint handed to NOMAD:
+
+- ``constraint="binary"`` (the paper): h = 0 when the whole mission is feasible, else 1, under
+  NOMAD's extreme barrier (infeasible points are discarded). It needs a feasible start, found by
+  a phase one (NOMAD minimising the graded violation below from the OL CCD design until it
+  reaches 0).
+- ``constraint="graded"`` (default): h = share of the mission not completed
+  ((n_t - k_fail)/n_t, 0 when feasible) plus the scaled state violation of x_{k+1} when that
+  was the cause, under the progressive barrier: NOMAD may start from the OL CCD design, which
+  is infeasible for the robust problem, and trade feasibility progress for objective.
+
+Evaluations run in blocks (NOMAD's BB_MAX_BLOCK_SIZE) dispatched to a process pool; the
+block size does not depend on the number of workers, so a seed gives the same result for any
+``workers``.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import time
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from ccd.control.rmpc import RMPCOptions, RobustMPC
+from ccd.errors import ProblemDefinitionError, SolverFailure
+from ccd.methods import register_method
+from ccd.plant import Integrator, one_step_map
+from ccd.problem import Problem
+from ccd.result import ProblemSummary, Result, Schedule, Status, provenance
+
+log = logging.getLogger("ccd")
+
+__all__ = ["RCCDOptions", "run", "Evaluator", "Evaluation"]
+
+
+@dataclass(frozen=True)
+class RCCDOptions:
+    """Options of ``ccd.solve(problem, method="rccd")``.
+
+    Parameters
+    ----------
+    horizon : int
+        rMPC prediction horizon N_p (samples), default 10.
+    tube : {"horizon", "mission"}
+        Robust over the horizon only (the paper) or over the whole deployed mission.
+    constraint : {"graded", "binary"}
+        Constraint handed to NOMAD (module docstring).
+    max_evals : int
+        NOMAD evaluation budget (main run; the binary mode's phase one has its own share).
+    seed : int
+        NOMAD seed.
+    workers : int, optional
+        Processes evaluating blocks (default: the machine's cores).
+    block_size : int
+        NOMAD block size (points per batch); independent of ``workers``.
+    start : {"olccd", "midpoint"}
+        Starting design: the OL CCD design (default) or the middle of the bounds.
+    solver, bryson, lqr_q, lqr_r, cost_r
+        rMPC options (``ccd.control.rmpc.RMPCOptions``).
+    integrator, substeps
+        Plant one-step map (RK4 with substeps, or cvodes).
+    frame : float
+        NOMAD's initial frame size as a share of each variable's range.
+    min_frame : float
+        NOMAD's minimum frame size as a share of each variable's range (convergence).
+    progress : bool
+        Show a progress bar (tqdm) with the best objective and the feasible share.
+    on_failure : {"warn", "raise"}
+        No feasible design found: return the result with its status and warn, or raise.
+    nomad : tuple of str
+        Extra NOMAD parameters, e.g. ``("DIRECTION_TYPE ORTHO N+1 QUAD",)``.
+    """
+
+    horizon: int = 10
+    tube: Literal["horizon", "mission"] = "horizon"
+    constraint: Literal["graded", "binary"] = "graded"
+    max_evals: int = 1500
+    seed: int = 0
+    workers: int | None = None
+    block_size: int = 8
+    start: Literal["olccd", "midpoint"] = "olccd"
+    solver: Literal["qpoases", "ipopt"] = "qpoases"
+    bryson: bool = True
+    lqr_q: Mapping[str, float] | None = None
+    lqr_r: Mapping[str, float] | None = None
+    cost_r: Mapping[str, float] | None = None
+    integrator: Literal["rk4", "cvodes"] = "rk4"
+    substeps: int = 20
+    frame: float = 0.05
+    min_frame: float = 1e-4
+    progress: bool = False
+    on_failure: Literal["warn", "raise"] = "warn"
+    nomad: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        self.rmpc_options()  # validates horizon, tube, solver, weights
+        Integrator(self.integrator, self.substeps)
+        if self.constraint not in ("graded", "binary"):
+            raise ProblemDefinitionError(
+                f"constraint = {self.constraint!r}; expected 'graded' or 'binary'."
+            )
+        for name in ("max_evals", "block_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ProblemDefinitionError(f"{name} = {value!r}; expected an int >= 1.")
+        if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
+            raise ProblemDefinitionError(f"workers = {self.workers!r}; expected an int >= 1.")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ProblemDefinitionError(f"seed = {self.seed!r}; expected an int >= 0.")
+        if self.start not in ("olccd", "midpoint"):
+            raise ProblemDefinitionError(
+                f"start = {self.start!r}; expected 'olccd' or 'midpoint'."
+            )
+        for name in ("frame", "min_frame"):
+            value = getattr(self, name)
+            if not (isinstance(value, float | int) and 0 < value < 1):
+                raise ProblemDefinitionError(f"{name} = {value!r}; expected 0 < {name} < 1.")
+        if self.on_failure not in ("warn", "raise"):
+            raise ProblemDefinitionError(
+                f"on_failure = {self.on_failure!r}; expected 'warn' or 'raise'."
+            )
+        object.__setattr__(self, "nomad", tuple(self.nomad))
+
+    def rmpc_options(self) -> RMPCOptions:
+        """The inner controller's options."""
+        return RMPCOptions(horizon=self.horizon, solver=self.solver, tube=self.tube,
+                           bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
+                           cost_r=self.cost_r)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One inner-loop run over the mission.
+
+    ``violation`` is the graded constraint (0 when feasible); ``k_fail`` the first infeasible
+    step (n_steps when none); ``reason`` why it failed.
+    """
+
+    objective: float
+    design_objective: float
+    violation: float
+    k_fail: int
+    reason: str
+    x: np.ndarray | None = None
+    u: np.ndarray | None = None
+    schedule: Schedule | None = None
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the whole mission was robustly feasible."""
+        return self.violation == 0.0
+
+
+class Evaluator:
+    """Runs the inner loop of Alg. 1 for a decision vector z = (p, x_0, u_0).
+
+    Built once per process (CasADi functions, the QP solver); :meth:`evaluate` is pure.
+    """
+
+    def __init__(self, problem: Problem, options: RCCDOptions, profile: np.ndarray | None = None
+                 ) -> None:
+        self.problem = problem
+        self.options = options
+        F = one_step_map(problem, Integrator(options.integrator, options.substeps))
+        self.controller = RobustMPC(problem, options.rmpc_options(), F)
+        self.D = np.asarray(problem.d_nominal if profile is None else profile, float)
+        n = problem.n_steps
+        idx = np.minimum(np.arange(n)[:, None] + np.arange(options.horizon)[None, :], n - 1)
+        self._previews = self.D[idx]  # (n_steps, N_p, n_d), held at the last sample
+        self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
+        self.x_range = self.controller.x_range
+        self.bounds = decision_bounds(problem)
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """z -> (p, x0, u0)."""
+        pr = self.problem
+        z = np.asarray(z, float)
+        return z[:pr.n_p], z[pr.n_p:pr.n_p + pr.n_x], z[pr.n_p + pr.n_x:]
+
+    def evaluate(self, z: np.ndarray, record: bool = False) -> Evaluation:
+        """Run the mission; with ``record`` also return trajectory and schedule."""
+        import casadi as ca
+        pr, mpc = self.problem, self.controller
+        p, x0, u0 = self.split(z)
+        obj = float(pr.objective(ca.DM(p), ca.DM(x0)))
+        dobj = float(pr.design_objective(ca.DM(p), ca.DM(x0)))
+        n = pr.n_steps
+        x, u_prev = x0.copy(), u0.copy()
+        state = mpc.initial_state(x0, u0, p)
+        if record:
+            X = np.empty((n + 1, pr.n_x))
+            X[0] = x0
+            U = np.empty((n, pr.n_u))
+            c = np.empty((n, pr.n_u))
+            K = np.empty((n, pr.n_u, pr.n_x))
+            x_e = np.empty((n, pr.n_x))
+            u_e = np.empty((n, pr.n_u))
+        for k in range(n):
+            out, state = mpc.step(k, x, u_prev, self._previews[k], p, state)
+            if not out.feasible:
+                return Evaluation(obj, dobj, (n - k) / n, k, f"step {k}: {out.reason}")
+            x_next = mpc.F_step(x, out.u, self.D[k], p)[0].ravel()
+            excess = np.max(np.maximum(self.x_lb - x_next, x_next - self.x_ub) / self.x_range)
+            if not np.all(np.isfinite(x_next)) or excess > 1e-9:
+                worst = int(np.argmax(np.maximum(self.x_lb - x_next, x_next - self.x_ub)))
+                excess = excess if np.isfinite(excess) else 1.0
+                return Evaluation(obj, dobj, (n - k) / n + float(excess), k,
+                                  f"step {k}: nonlinear x_{k + 1} leaves the bounds of "
+                                  f"{pr.states[worst].name} by {excess:.3g} of its range")
+            if record:
+                X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
+                                                              out.x_e, out.u_e)
+            x, u_prev = x_next, out.u
+        if record:
+            return Evaluation(obj, dobj, 0.0, n, "", X, U, Schedule(c=c, K=K, x_e=x_e, u_e=u_e))
+        return Evaluation(obj, dobj, 0.0, n, "")
+
+
+def decision_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of z = (p, x_0, u_0)."""
+    lb = np.concatenate([problem.lb("params"), problem.x0_lb, problem.lb("inputs")])
+    ub = np.concatenate([problem.ub("params"), problem.x0_ub, problem.ub("inputs")])
+    return lb, ub
+
+
+# ---------------------------------------------------------------------- worker processes
+_WORKER: Evaluator | None = None
+
+
+def _init_worker(problem: Problem, options: RCCDOptions) -> None:
+    global _WORKER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    # One BLAS thread per worker: OpenBLAS threads on tiny matrices in several processes
+    # oversubscribe the cores (measured: 2 workers ran 5x slower per evaluation).
+    import scipy.linalg  # noqa: F401  (load every BLAS first: slycot bundles its own)
+    import slycot  # noqa: F401
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
+    _WORKER = Evaluator(problem, options)
+
+
+def _evaluate_in_worker(z: np.ndarray) -> tuple[float, float, int, str]:
+    ev = _WORKER.evaluate(z)
+    return ev.design_objective, ev.violation, ev.k_fail, ev.reason
+
+
+class _Search:
+    """NOMAD's blackbox: evaluates blocks, keeps every result, stops cleanly on Ctrl-C."""
+
+    def __init__(self, evaluator: Evaluator, options: RCCDOptions, pool, binary: bool,
+                 phase_one: bool = False, bar=None) -> None:
+        self.evaluator, self.options, self.pool = evaluator, options, pool
+        self.binary, self.phase_one, self.bar = binary, phase_one, bar
+        self.history: list[tuple[np.ndarray, float, float, int, str]] = []
+        self.interrupted = False
+        self.best: tuple[np.ndarray, float] | None = None
+        self.best_infeasible: tuple[np.ndarray, float, float, str] | None = None
+
+    def __call__(self, block) -> list[bool]:
+        points = []
+        for i in range(block.size()):
+            x = block.get_x(i)
+            points.append(np.array([x.get_coord(j) for j in range(x.size())]))
+        if self.interrupted:
+            for i in range(block.size()):
+                block.get_x(i).setBBO(b"inf 1")
+            return [False] * block.size()
+        try:
+            if self.pool is None:
+                results = [_evaluate_local(self.evaluator, z) for z in points]
+            else:
+                results = self.pool.map(_evaluate_in_worker, points)
+        except KeyboardInterrupt:
+            self.interrupted = True
+            for i in range(block.size()):
+                block.get_x(i).setBBO(b"inf 1")
+            return [False] * block.size()
+        for i, (z, (f, h, k_fail, reason)) in enumerate(zip(points, results, strict=True)):
+            self.history.append((z, f, h, k_fail, reason))
+            if h == 0.0 and (self.best is None or f < self.best[1]):
+                self.best = (z, f)
+            if h > 0 and (self.best_infeasible is None or h < self.best_infeasible[2]):
+                self.best_infeasible = (z, f, h, reason)
+            if self.phase_one:
+                out = f"{h}"
+            elif self.binary:
+                out = f"{f} {1.0 if h > 0 else 0.0}"
+            else:
+                out = f"{f} {h}"
+            block.get_x(i).setBBO(out.encode())
+        if self.bar is not None:
+            self.bar.update(len(points))
+            n_feas = sum(1 for r in self.history if r[2] == 0.0)
+            best = f"{self.best[1]:.4f}" if self.best else "none"
+            self.bar.set_postfix(best=best, feasible=f"{n_feas / len(self.history):.0%}")
+        return [True] * len(points)
+
+
+def _evaluate_local(evaluator: Evaluator, z: np.ndarray) -> tuple[float, float, int, str]:
+    ev = evaluator.evaluate(z)
+    return ev.design_objective, ev.violation, ev.k_fail, ev.reason
+
+
+def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budget: int,
+           options: RCCDOptions, phase_one: bool) -> dict:
+    import PyNomad
+    rng = ub - lb
+    fmt = " ".join
+    params = [
+        f"DIMENSION {x0.size}",
+        "BB_OUTPUT_TYPE OBJ" if phase_one else
+        ("BB_OUTPUT_TYPE OBJ EB" if search.binary else "BB_OUTPUT_TYPE OBJ PB"),
+        f"MAX_BB_EVAL {budget}",
+        f"BB_MAX_BLOCK_SIZE {options.block_size}",
+        f"SEED {options.seed}",
+        "DISPLAY_DEGREE 0",
+        f"INITIAL_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.frame * rng)} )",
+        f"MIN_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.min_frame * rng)} )",
+    ]
+    if phase_one:  # the objective is the violation itself: stop as soon as it reaches 0
+        params.append("F_TARGET 0.0")
+    params += list(options.nomad)
+    return PyNomad.optimize(search, x0.tolist(), lb.tolist(), ub.tolist(), params)
+
+
+def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
+    lb, ub = decision_bounds(problem)
+    if options.start == "midpoint":
+        return 0.5 * (lb + ub), "midpoint of the bounds"
+    from ccd.methods.olccd import OLCCDOptions
+    from ccd.methods.olccd import run as run_olccd
+    ol = run_olccd(problem, OLCCDOptions(integrator=options.integrator,
+                                         substeps=options.substeps))
+    if not ol.status.ok:
+        return 0.5 * (lb + ub), f"midpoint of the bounds (OL CCD failed: {ol.message})"
+    z = np.concatenate([ol.p, ol.x0, ol.u0])
+    return np.clip(z, lb, ub), f"OL CCD design (J = {ol.objective:.4f})"
+
+
+def run(problem: Problem, options: RCCDOptions) -> Result:
+    """Solve rCCD (see the module docstring)."""
+    t0 = time.perf_counter()
+    evaluator = Evaluator(problem, options)
+    lb, ub = decision_bounds(problem)
+    z0, start_note = _start(problem, options)
+    workers = options.workers or os.cpu_count() or 1
+    pool = None
+    if workers > 1:
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        pool = mp.get_context(method).Pool(workers, initializer=_init_worker,
+                                           initargs=(problem, options))
+    bar = None
+    if options.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=options.max_evals, desc="rccd", unit="eval", leave=True)
+    stats: dict = {"start": start_note, "workers": workers, "constraint": options.constraint,
+                   "tube": options.tube, "horizon": options.horizon}
+    try:
+        binary = options.constraint == "binary"
+        phase_evals = 0
+        if binary:
+            # phase one: from the start, minimise the graded violation until it reaches 0
+            first = _Search(evaluator, options, pool, binary=True, phase_one=True, bar=bar)
+            first_ev = _evaluate_local(evaluator, z0)
+            if first_ev[1] > 0:
+                _nomad(first, z0, lb, ub, max(options.max_evals // 3, 1), options, True)
+                phase_evals = len(first.history)
+                if first.best is None:
+                    return _finish(problem, options, evaluator, None, first, t0,
+                                   {**stats, "phase_one_evals": phase_evals}, bar)
+                z0 = first.best[0]
+            stats["phase_one_evals"] = phase_evals
+        search = _Search(evaluator, options, pool, binary=binary, bar=bar)
+        out = _nomad(search, z0, lb, ub, max(options.max_evals - phase_evals, 1), options,
+                     False)
+        stats.update({"nomad_run_flag": int(out.get("run_flag", -99)),
+                      "nomad_stop_reason": str(out.get("stop_reason", ""))})
+        return _finish(problem, options, evaluator, out, search, t0, stats, bar)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        if bar is not None:
+            bar.close()
+
+
+def _finish(problem, options, evaluator, out, search, t0, stats, bar) -> Result:
+    history = search.history
+    n_evals = len(history) + stats.get("phase_one_evals", 0)
+    n_feasible = sum(1 for r in history if r[2] == 0.0)
+    stats.update({"evaluations": n_evals, "feasible_share": n_feasible / max(len(history), 1)})
+    if search.best is not None:
+        z = search.best[0]
+        if search.interrupted:
+            status, message = Status.INTERRUPTED, "interrupted: best feasible design so far"
+        elif out is not None and int(out.get("run_flag", -99)) == 1:
+            status, message = Status.SUCCESS, f"NOMAD: {out.get('stop_reason', 'converged')}"
+        else:
+            reason = out.get("stop_reason", "budget spent") if out else "budget spent"
+            status, message = Status.BUDGET, f"NOMAD: {reason}"
+    else:
+        z = (search.best_infeasible[0] if search.best_infeasible is not None
+             else np.concatenate([problem.lb("params"), problem.x0_lb, problem.lb("inputs")]))
+        why = search.best_infeasible[3] if search.best_infeasible else "no evaluation"
+        status = Status.INTERRUPTED if search.interrupted else Status.INFEASIBLE
+        message = f"no robustly feasible design found; closest: {why}"
+    ev = evaluator.evaluate(z, record=True)
+    p, x0, u0 = evaluator.split(z)
+    n = problem.n_steps
+    if ev.x is None:  # infeasible best: keep what the design run reached
+        x = np.full((n + 1, problem.n_x), np.nan)
+        x[0] = x0
+        u = np.full((n, problem.n_u), np.nan)
+        schedule = None
+    else:
+        x, u, schedule = ev.x, ev.u, ev.schedule
+    stats["t_total_s"] = time.perf_counter() - t0
+    result = Result(
+        method="rccd", status=status, message=message, objective=ev.objective, p=p, x0=x0,
+        u0=u0, t=problem.t, x=x, u=u, d=np.array(evaluator.D),
+        problem=ProblemSummary.from_problem(problem, dict(problem.build_options)),
+        schedule=schedule, stats=stats, provenance=provenance(),
+    )
+    log.info("rccd: %s, objective %.6g, %d evaluations in %.1f s", message, ev.objective,
+             n_evals, stats["t_total_s"])
+    if not status.ok:
+        if options.on_failure == "raise":
+            raise SolverFailure(f"rccd: {message}")
+        warnings.warn(f"rccd: {message}", RuntimeWarning, stacklevel=3)
+    return result
+
+
+register_method("rccd", run, RCCDOptions)
