@@ -72,6 +72,69 @@ def one_step(out: dict) -> None:
     out["one_step_map_cvodes_us"] = median_time(run_c, 5) / 50 * 1e6
 
 
+FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688,
+                     0.25878])  # a robustly feasible dual-tank design (z = p, x0, u0)
+
+
+@section
+def rmpc(out: dict) -> None:
+    from ccd.control.rmpc import RMPCOptions, RobustMPC
+    from ccd.methods.rccd import Evaluator, RCCDOptions
+    problem = ccd.problems.get("dual_tank")
+    ev = Evaluator(problem, RCCDOptions())
+    run = ev.evaluate(FEASIBLE, record=True)
+    p = FEASIBLE[:4]
+    steps = [(k, run.x[k], run.u[k - 1] if k else FEASIBLE[-2:], ev._previews[k])
+             for k in range(0, 100, 5)]
+    for solver in ("qpoases", "ipopt"):
+        mpc = RobustMPC(problem, RMPCOptions(solver=solver))
+        state = mpc.initial_state(None, None, p)
+
+        def run_steps():
+            for k, x, u, prev in steps:
+                mpc.step(k, x, u, prev, p, state)
+        out[f"rmpc_step_{'qp' if solver == 'qpoases' else 'nlp'}_s"] = (
+            median_time(run_steps, 5) / len(steps))
+    out["rmpc_step_nlp_over_qp"] = out["rmpc_step_nlp_s"] / out["rmpc_step_qp_s"]
+    out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
+    mission = Evaluator(problem, RCCDOptions(tube="mission"))
+    out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(FEASIBLE), 7)
+    out["inner_eval_mission_over_horizon"] = out["inner_eval_mission_s"] / out["inner_eval_s"]
+
+
+@section
+def rccd(out: dict) -> None:
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    t0 = time.perf_counter()
+    r = ccd.solve(problem, method="rccd", start=ol)
+    out["rccd_solve_s"] = time.perf_counter() - t0
+    out["rccd_evaluations"] = r.stats["evaluations"]
+    out["rccd_objective_kg"] = r.objective
+    out["rccd_gap_over_olccd"] = r.objective / ol.objective - 1
+    # 2 workers against 1, same budget, side by side
+    times = {}
+    for workers in (1, 2):
+        t0 = time.perf_counter()
+        ccd.solve(problem, method="rccd", start=ol, max_evals=160, workers=workers)
+        times[workers] = time.perf_counter() - t0
+    out["rccd_160evals_1worker_s"] = times[1]
+    out["rccd_160evals_2workers_s"] = times[2]
+    out["rccd_speedup_workers"] = times[1] / times[2]
+    # graded (progressive barrier) against binary (extreme barrier + phase one)
+    target = 1.01 * ol.objective
+    for constraint in ("graded", "binary"):
+        t0 = time.perf_counter()
+        res = ccd.solve(problem, method="rccd", start=ol, constraint=constraint)
+        hit = next((t for t in res.stats["trace"] if t[2] <= target), None)
+        offset = res.stats.get("phase_one_evals", 0)
+        out[f"rccd_{constraint}"] = {
+            "objective_kg": res.objective, "evaluations": res.stats["evaluations"],
+            "time_s": time.perf_counter() - t0,
+            "evals_to_within_1pct_of_olccd": None if hit is None else hit[0] + offset,
+            "seconds_to_within_1pct_of_olccd": None if hit is None else hit[1]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", action="append", choices=sorted(SECTIONS))

@@ -331,9 +331,14 @@ class RobustMPC:
     # ------------------------------------------------------------------ prediction
     def parameters(self, lin, K, preview, x_e, u_e, d_e) -> dict:
         """Numeric values of the step's parameters, keyed like :func:`symbolic_rows`'s."""
+        pr = self.problem
+        if pr.n_path:
+            path = {"h": lin.h, "Hx": lin.Hx, "Hu": lin.Hu, "Hd": lin.Hd}
+        else:  # one unused placeholder row (symbols cannot have zero rows here)
+            path = {"h": np.zeros(1), "Hx": np.zeros((1, pr.n_x)), "Hu": np.zeros((1, pr.n_u)),
+                    "Hd": np.zeros((1, pr.n_d))}
         return {"A": lin.A, "B": lin.B, "E": lin.E, "g": lin.g, "K": K,
-                "dd": (preview - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e,
-                "h": lin.h, "Hx": lin.Hx, "Hu": lin.Hu, "Hd": lin.Hd}
+                "dd": (preview - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e, **path}
 
     def row_maps(self, lin, K, preview, x_e, u_e, d_e):
         """Every constraint row as ``z = Zc C + z0 + Zw W + Ze e + Zu e_u`` (unscaled numpy).

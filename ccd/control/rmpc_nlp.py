@@ -59,7 +59,7 @@ class RobustMPCNLP:
         """Solve one step; returns (C stacked like the QP's, success, status)."""
         mpc, opti = self.mpc, self.opti
         rows = mpc.rows
-        for key, value in values.items():
+        for key, value in values.items():  # (placeholders included when there is no path)
             opti.set_value(self.par[key], np.asarray(value, float).reshape(self.par[key].shape))
         inactive = rows.step > np.where(rows.kind == 0, n_active, n_active - 1)
         opti.set_value(self.lb, np.where(inactive | ~np.isfinite(rows.lb), -BIG, rows.lb)

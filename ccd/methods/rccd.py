@@ -33,7 +33,7 @@ import time
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -69,8 +69,9 @@ class RCCDOptions:
         Processes evaluating blocks (default: the machine's cores).
     block_size : int
         NOMAD block size (points per batch); independent of ``workers``.
-    start : {"olccd", "midpoint"}
-        Starting design: the OL CCD design (default) or the middle of the bounds.
+    start : {"olccd", "midpoint"}, Result or array
+        Starting design: the OL CCD design (default, solved first), the middle of the bounds,
+        a Result (its p, x0, u0) or a decision vector z = (p, x0, u0).
     solver, bryson, lqr_q, lqr_r, cost_r
         rMPC options (``ccd.control.rmpc.RMPCOptions``).
     integrator, substeps
@@ -94,7 +95,7 @@ class RCCDOptions:
     seed: int = 0
     workers: int | None = None
     block_size: int = 8
-    start: Literal["olccd", "midpoint"] = "olccd"
+    start: Any = "olccd"
     solver: Literal["qpoases", "ipopt"] = "qpoases"
     bryson: bool = True
     lqr_q: Mapping[str, float] | None = None
@@ -123,9 +124,9 @@ class RCCDOptions:
             raise ProblemDefinitionError(f"workers = {self.workers!r}; expected an int >= 1.")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ProblemDefinitionError(f"seed = {self.seed!r}; expected an int >= 0.")
-        if self.start not in ("olccd", "midpoint"):
+        if isinstance(self.start, str) and self.start not in ("olccd", "midpoint"):
             raise ProblemDefinitionError(
-                f"start = {self.start!r}; expected 'olccd' or 'midpoint'."
+                f"start = {self.start!r}; expected 'olccd', 'midpoint', a Result or an array."
             )
         for name in ("frame", "min_frame"):
             value = getattr(self, name)
@@ -271,6 +272,8 @@ class _Search:
         self.interrupted = False
         self.best: tuple[np.ndarray, float] | None = None
         self.best_infeasible: tuple[np.ndarray, float, float, str] | None = None
+        self.trace: list[tuple[int, float, float]] = []  # (evaluations, seconds, best J)
+        self._t0 = time.perf_counter()
 
     def __call__(self, block) -> list[bool]:
         points = []
@@ -295,6 +298,7 @@ class _Search:
             self.history.append((z, f, h, k_fail, reason))
             if h == 0.0 and (self.best is None or f < self.best[1]):
                 self.best = (z, f)
+                self.trace.append((len(self.history), time.perf_counter() - self._t0, f))
             if h > 0 and (self.best_infeasible is None or h < self.best_infeasible[2]):
                 self.best_infeasible = (z, f, h, reason)
             if self.phase_one:
@@ -336,11 +340,23 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
     if phase_one:  # the objective is the violation itself: stop as soon as it reaches 0
         params.append("F_TARGET 0.0")
     params += list(options.nomad)
+    PyNomad.resetRandomNumberGenerator()
+    PyNomad.setSeed(options.seed)
     return PyNomad.optimize(search, x0.tolist(), lb.tolist(), ub.tolist(), params)
 
 
 def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
     lb, ub = decision_bounds(problem)
+    if isinstance(options.start, Result):
+        r = options.start
+        return np.clip(np.concatenate([r.p, r.x0, r.u0]), lb, ub), f"{r.method} design given"
+    if not isinstance(options.start, str):
+        z = np.asarray(options.start, float).reshape(-1)
+        if z.size != lb.size or not np.all(np.isfinite(z)):
+            raise ProblemDefinitionError(
+                f"start has {z.size} values; expected {lb.size} finite numbers (p, x0, u0)."
+            )
+        return np.clip(z, lb, ub), "given decision vector"
     if options.start == "midpoint":
         return 0.5 * (lb + ub), "midpoint of the bounds"
     from ccd.methods.olccd import OLCCDOptions
@@ -371,6 +387,10 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
         bar = tqdm(total=options.max_evals, desc="rccd", unit="eval", leave=True)
     stats: dict = {"start": start_note, "workers": workers, "constraint": options.constraint,
                    "tube": options.tube, "horizon": options.horizon}
+    # One BLAS thread in this process too, as in the workers: evaluations are then bitwise
+    # identical whichever process runs them (same seed, same result for any `workers`).
+    from threadpoolctl import threadpool_limits
+    limits = threadpool_limits(1)
     try:
         binary = options.constraint == "binary"
         phase_evals = 0
@@ -393,6 +413,7 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
                       "nomad_stop_reason": str(out.get("stop_reason", ""))})
         return _finish(problem, options, evaluator, out, search, t0, stats, bar)
     finally:
+        limits.restore_original_limits()
         if pool is not None:
             pool.terminate()
             pool.join()
@@ -404,12 +425,14 @@ def _finish(problem, options, evaluator, out, search, t0, stats, bar) -> Result:
     history = search.history
     n_evals = len(history) + stats.get("phase_one_evals", 0)
     n_feasible = sum(1 for r in history if r[2] == 0.0)
-    stats.update({"evaluations": n_evals, "feasible_share": n_feasible / max(len(history), 1)})
+    stats.update({"evaluations": n_evals, "feasible_share": n_feasible / max(len(history), 1),
+                  "trace": [list(t) for t in search.trace]})
     if search.best is not None:
         z = search.best[0]
         if search.interrupted:
             status, message = Status.INTERRUPTED, "interrupted: best feasible design so far"
-        elif out is not None and int(out.get("run_flag", -99)) == 1:
+        elif out is not None and (int(out.get("run_flag", -99)) == 1 or "Min frame size"
+                                  in str(out.get("stop_reason", ""))):
             status, message = Status.SUCCESS, f"NOMAD: {out.get('stop_reason', 'converged')}"
         else:
             reason = out.get("stop_reason", "budget spent") if out else "budget spent"

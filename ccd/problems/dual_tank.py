@@ -95,7 +95,7 @@ def make(*, w_scale: float = 1.0, dt: float = 1.0, t_final: float = 100.0) -> Pr
     profiles = {
         # Fig. 4a in spirit: loads above (profile1) / below (profile2) the plan, inside W.
         "profile1": d_nom + np.array([w[0], 0.0, w[2]]),
-        "profile2": d_nom - np.array([w[0], 0.0, w[2]]),
+        "profile2": np.maximum(d_nom - np.array([w[0], 0.0, w[2]]), 0.0),  # loads stay >= 0
     }
     return Problem(
         name="dual_tank",

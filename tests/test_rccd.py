@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+import ccd
+from ccd.methods.rccd import Evaluator, RCCDOptions
+from ccd.plant import one_step_map
+
+FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
+
+
+def replay(problem, result):
+    """Deploy the stored schedule on the nonlinear plant with the nominal profile."""
+    F = one_step_map(problem)
+    x = result.x0.copy()
+    xs = [x]
+    u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
+    for k in range(problem.n_steps):
+        u = result.schedule.input(k, x, u_lb, u_ub)
+        x = np.array(F(x, u, problem.d_nominal[k], result.p)).ravel()
+        xs.append(x)
+    return np.array(xs)
+
+
+def test_evaluation_is_feasible_and_records_a_consistent_schedule(dual_tank):
+    ev = Evaluator(dual_tank, RCCDOptions())
+    run = ev.evaluate(FEASIBLE, record=True)
+    assert run.feasible and run.k_fail == dual_tank.n_steps
+    s = run.schedule
+    assert s.c.shape == (100, 2) and s.K.shape == (100, 2, 5)
+    assert s.x_e.shape == (100, 5) and s.u_e.shape == (100, 2)
+    # the design run applies u = c + u_e at x = x_e: the deployed law reproduces it
+    assert np.allclose(s.x_e, run.x[:-1]) and np.allclose(s.c + s.u_e, run.u)
+
+
+def test_infeasible_evaluation_is_graded(dual_tank):
+    ev = Evaluator(dual_tank, RCCDOptions())
+    z = FEASIBLE.copy()
+    z[4] = 0.2  # too little reservoir fluid for the mission
+    run = ev.evaluate(z)
+    assert not run.feasible and 0 < run.violation <= 1.0 + 1.0
+    assert run.reason.startswith(f"step {run.k_fail}")
+
+
+def test_small_budget_run_is_deterministic_across_workers(dual_tank, olccd_result):
+    a = ccd.solve(dual_tank, method="rccd", max_evals=24, workers=1, seed=3,
+                  start=olccd_result)
+    b = ccd.solve(dual_tank, method="rccd", max_evals=24, workers=2, seed=3,
+                  start=olccd_result)
+    assert np.array_equal(a.p, b.p) and np.array_equal(a.x0, b.x0)
+    assert a.objective == b.objective and a.status == b.status
+    assert a.stats["evaluations"] == b.stats["evaluations"]
+
+
+def test_small_budget_run_gives_a_replayable_feasible_design(dual_tank, olccd_result,
+                                                              tmp_path):
+    r = ccd.solve(dual_tank, method="rccd", max_evals=60, workers=2)
+    assert r.status.ok, r.message
+    # the open loop with full preview is a lower bound
+    assert r.objective >= olccd_result.objective - 1e-9
+    X = replay(dual_tank, r)
+    lb, ub = dual_tank.lb("states"), dual_tank.ub("states")
+    assert np.all(X >= lb - 1e-9 * (ub - lb)) and np.all(X <= ub + 1e-9 * (ub - lb))
+    assert np.allclose(X, r.x, atol=1e-8)
+    back = ccd.load(r.save(tmp_path / "rccd.h5"))
+    assert np.array_equal(back.schedule.K, r.schedule.K)
+
+
+def test_binary_constraint_runs_phase_one(dual_tank):
+    r = ccd.solve(dual_tank, method="rccd", max_evals=40, workers=2, constraint="binary")
+    assert "phase_one_evals" in r.stats
+    if r.status.ok:
+        assert r.schedule is not None
+
+
+def test_bad_options_are_rejected():
+    with pytest.raises(TypeError, match="unknown option 'max_eval'.*'max_evals'"):
+        ccd.solve("dual_tank", method="rccd", max_eval=3)
+    with pytest.raises(ccd.ProblemDefinitionError, match="constraint = 'soft'"):
+        ccd.solve("dual_tank", method="rccd", constraint="soft")
+    with pytest.raises(ccd.ProblemDefinitionError, match="workers = 0"):
+        ccd.solve("dual_tank", method="rccd", workers=0)
+
+
+@pytest.mark.slow
+def test_full_rccd_within_three_percent_of_ol(dual_tank, olccd_result):
+    """Table 1, rCCD column: the paper reports 2.84 kg, +1.0 % over OL CCD's 2.81 kg; the
+    issue's acceptance is M_sys(rCCD) >= M_sys(OL) and within 3 % above it."""
+    r = ccd.solve(dual_tank, method="rccd")
+    assert r.status.ok, r.message
+    gap = r.objective / olccd_result.objective - 1
+    assert 0 <= gap <= 0.03, gap
+    assert abs(r.design["C_c"] - 5.0) < 0.05 and abs(r.design["C_h"] - 5.0) < 0.05
+    X = replay(dual_tank, r)
+    lb, ub = dual_tank.lb("states"), dual_tank.ub("states")
+    assert np.all(X >= lb - 1e-9 * (ub - lb)) and np.all(X <= ub + 1e-9 * (ub - lb))

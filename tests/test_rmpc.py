@@ -1,0 +1,192 @@
+"""The robust MPC's QP against independent constructions (shared/TECHNICAL.md section 3)."""
+
+import itertools
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.optimize
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import ccd
+from ccd.control.rmpc import RMPCOptions, RobustMPC
+from ccd.plant import linearize
+from ccd.problem import Problem, Signal
+
+
+def linear_problem(seed: int, n: int, m: int, nd: int, w: float) -> Problem:
+    """A random continuous-time linear plant with box bounds (one-step map: RK4, exact
+    enough; the robust MPC works on its linearisation, which is the map itself)."""
+    rng = np.random.default_rng(seed)
+    Ac = rng.normal(size=(n, n)) * 0.5 - np.eye(n)
+    Bc = rng.normal(size=(n, m))
+    Ec = rng.normal(size=(n, nd)) * 0.5
+
+    def dynamics(x, u, d, p):
+        return ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u) + ca.mtimes(ca.DM(Ec), d)
+
+    return Problem(
+        name="linear",
+        states=tuple(Signal(f"x{i}", "-", -1.0, 1.0) for i in range(n)),
+        inputs=tuple(Signal(f"u{i}", "-", -1.0, 1.0, rate=0.6) for i in range(m)),
+        disturbances=tuple(Signal(f"d{i}", "-") for i in range(nd)),
+        params=(Signal("unused", "-", 0.0, 1.0),),
+        dynamics=dynamics, objective=lambda p, x0: p[0], dt=0.2, n_steps=6,
+        d_nominal=0.1 * rng.normal(size=(6, nd)), w_lb=-w * np.ones(nd),
+        w_ub=w * np.ones(nd),
+    )
+
+
+def simulate_rows(mpc, lin, K, preview, x_e, u_e, C, W):
+    """Rows z (states i=1..N, inputs, rates, path) by plain simulation, in mpc.rows order."""
+    pr, N = mpc.problem, mpc.N
+    C = C.reshape(N, pr.n_u)
+    W = W.reshape(N, pr.n_d)
+    dx = np.zeros(pr.n_x)
+    xs, us, rates = [None], [], []
+    u_last = u_e.copy()
+    for i in range(N):
+        du = C[i] + K @ dx
+        u = u_e + du
+        us.append(u)
+        rates.append(u - u_last)
+        u_last = u
+        dx = lin.A @ dx + lin.B @ du + lin.E @ (preview[i] - preview[0] + W[i]) + lin.g
+        xs.append(x_e + dx)
+    groups = (xs, us, rates)
+    return np.array([groups[k][i][j] for k, j, i in
+                     zip(mpc.rows.kind, mpc.rows.signal, mpc.rows.step, strict=True)])
+
+
+def scenario_qp(mpc, lin, K, preview, x_e, u_e, vertices):
+    """min C'RC s.t. every row inside its bounds for every disturbance sequence given."""
+    N, m = mpc.N, mpc.problem.n_u
+    n_c = N * m
+    rows = mpc.rows
+    zero = np.zeros(n_c)
+    A_rows, lo, hi = [], [], []
+    for W in vertices:
+        z0 = simulate_rows(mpc, lin, K, preview, x_e, u_e, zero, W)
+        Zc = np.column_stack([simulate_rows(mpc, lin, K, preview, x_e, u_e, e, W) - z0
+                              for e in np.eye(n_c)])
+        A_rows.append(Zc)
+        lo.append(rows.lb - z0)
+        hi.append(rows.ub - z0)
+    A = np.vstack(A_rows)
+    lo, hi = np.concatenate(lo), np.concatenate(hi)
+    keep_lo, keep_hi = np.isfinite(lo), np.isfinite(hi)
+    R = np.tile(mpc.R_cost, N)
+    cons = [{"type": "ineq", "fun": lambda c: (A @ c - lo)[keep_lo] / 1.0,
+             "jac": lambda c: A[keep_lo]},
+            {"type": "ineq", "fun": lambda c: (hi - A @ c)[keep_hi],
+             "jac": lambda c: -A[keep_hi]}]
+    res = scipy.optimize.minimize(lambda c: c @ (R * c), np.zeros(n_c),
+                                  jac=lambda c: 2 * R * c, constraints=cons, method="SLSQP",
+                                  options={"ftol": 1e-14, "maxiter": 500})
+    viol = max(np.max(lo[keep_lo] - A[keep_lo] @ res.x, initial=0),
+               np.max(A[keep_hi] @ res.x - hi[keep_hi], initial=0))
+    return res.x, viol < 1e-7 and res.success
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10**6), st.integers(2, 3), st.integers(1, 2), st.integers(1, 2),
+       st.sampled_from([0.02, 0.1, 0.3]), st.sampled_from([2, 3]))
+def test_tightened_qp_equals_vertex_enumeration(seed, n, m, nd, w, horizon):
+    pr = linear_problem(seed, n, m, nd, w)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=horizon))
+    rng = np.random.default_rng(seed + 1)
+    x = rng.uniform(-0.5, 0.5, n)
+    u_prev = rng.uniform(-0.3, 0.3, m)
+    preview = pr.d_nominal[:horizon]
+    p = np.array([0.5])
+    out, _ = mpc.step(0, x, u_prev, preview, p, mpc.initial_state(x, u_prev, p))
+    lin = linearize(mpc.lin, x, u_prev, preview[0], p)
+    K = out.K if out.feasible else mpc.gain(lin)[0]
+    corners = [np.array(v) for v in itertools.product(*[(lo, hi) for lo, hi in
+               zip(np.tile(pr.w_lb, horizon), np.tile(pr.w_ub, horizon), strict=True)])]
+    C_ref, feasible_ref = scenario_qp(mpc, lin, K, preview, x, u_prev, corners)
+    assert out.feasible == feasible_ref, out.reason
+    if out.feasible:
+        assert np.allclose(out.info["C"], C_ref, atol=1e-6), (out.info["C"], C_ref)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10**6))
+def test_margin_is_the_lp_maximum_per_row(seed):
+    pr = linear_problem(seed, 3, 2, 2, 0.2)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=3))
+    x, u = np.full(3, 0.1), np.zeros(2)
+    lin = linearize(mpc.lin, x, u, pr.d_nominal[0], np.array([0.5]))
+    K, _ = mpc.gain(lin)
+    Zc, z0, Zw, Ze, Zu = mpc.row_maps(lin, K, pr.d_nominal[:3], x, u, pr.d_nominal[0])
+    bounds = list(zip(np.tile(pr.w_lb, 3), np.tile(pr.w_ub, 3), strict=True))
+    margin = np.abs(Zw) @ np.tile(mpc.w_r, 3) + Zw @ np.tile(mpc.w_c, 3)
+    for r in range(Zw.shape[0]):
+        lp = scipy.optimize.linprog(-Zw[r], bounds=bounds, method="highs")
+        assert abs(-lp.fun - margin[r]) < 1e-10
+
+
+def test_zero_uncertainty_gives_the_nominal_mpc():
+    pr = linear_problem(7, 3, 2, 1, 0.0)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=3))
+    x, u = np.array([0.6, -0.4, 0.2]), np.zeros(2)
+    p = np.array([0.5])
+    out, _ = mpc.step(0, x, u, pr.d_nominal[:3], p, mpc.initial_state(x, u, p))
+    lin = linearize(mpc.lin, x, u, pr.d_nominal[0], p)
+    C_nom, ok = scenario_qp(mpc, lin, out.K, pr.d_nominal[:3], x, u, [np.zeros(3)])
+    assert ok and out.feasible
+    assert np.allclose(out.info["C"], C_nom, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def tank_states(dual_tank):
+    """A few (x, u_prev) points along a feasible design run of the dual tank."""
+    from ccd.methods.rccd import Evaluator, RCCDOptions
+    ev = Evaluator(dual_tank, RCCDOptions())
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
+    run = ev.evaluate(z, record=True)
+    assert run.feasible, run.reason
+    return run, ev
+
+
+def test_qp_and_nlp_paths_agree_on_dual_tank_steps(dual_tank, tank_states):
+    run, ev = tank_states
+    p = ev.split(np.array([5.0, 5.0, 26.967, 5.0]))[0]
+    qp = RobustMPC(dual_tank, RMPCOptions(solver="qpoases"))
+    nlp = RobustMPC(dual_tank, RMPCOptions(solver="ipopt"))
+    for k in (0, 15, 40, 95):
+        u_prev = run.u[k - 1] if k else np.array([0.02688, 0.25878])
+        preview = ev._previews[k]
+        a, _ = qp.step(k, run.x[k], u_prev, preview, p, qp.initial_state(None, None, p))
+        b, _ = nlp.step(k, run.x[k], u_prev, preview, p, nlp.initial_state(None, None, p))
+        assert a.feasible and b.feasible, (a.reason, b.reason)
+        assert np.max(np.abs(a.info["C"] - b.info["C"]) / qp.u_range[0]) < 1e-6
+
+
+def test_too_large_uncertainty_is_an_infeasible_step_not_an_exception():
+    big = ccd.problems.get("dual_tank", w_scale=10.0)
+    mpc = RobustMPC(big, RMPCOptions())
+    x = np.array([0.4, 0.15, 47.5, 35.0, 30.0])
+    u = np.array([0.01, 0.15])
+    p = np.array([5.0, 5.0, 25.0, 4.5])
+    out, _ = mpc.step(0, x, u, big.d_nominal[:10], p, mpc.initial_state(x, u, p))
+    assert not out.feasible
+    assert "W is too large" in out.reason or "infeasible" in out.reason
+
+
+def test_gain_has_zeros_on_the_uncontrollable_direction(dual_tank, tank_states):
+    run, _ = tank_states
+    K = run.schedule.K
+    # u does not react to moving mass between nothing: K (e_Mf - ... ) on the total mass
+    # direction of the decomposition; for the dual tank K[:, M_f] = -K[:, M_r]
+    assert np.allclose(K[:, :, 0], -K[:, :, 1], atol=1e-9 * np.abs(K).max())
+
+
+def test_bad_options_are_named():
+    with pytest.raises(ccd.ProblemDefinitionError, match="horizon"):
+        RMPCOptions(horizon=0)
+    with pytest.raises(ccd.UnknownNameError, match="Did you mean 'qpoases'"):
+        RMPCOptions(solver="qpoase")
+    with pytest.raises(ccd.UnknownNameError, match="lqr_q signal 'T_x'"):
+        RobustMPC(ccd.problems.get("dual_tank"), RMPCOptions(lqr_q={"T_x": 1.0}))
