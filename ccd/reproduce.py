@@ -1,0 +1,163 @@
+"""The paper's reproduction (``ccd reproduce --out DIR``, ``make run``).
+
+OL CCD, rCCD as in the paper (robust over the horizon, ``tube="horizon"``), rCCD certified
+(``tube="mission"``), Case Study 1 (nominal profile), Case Study 2 (Profiles 1 and 2) and the
+robustness certificate. Writes DIR/olccd.h5, DIR/rccd.h5, DIR/rccd_certified.h5, DIR/cs1.png,
+DIR/cs2.png, DIR/robustness.png, DIR/table1.md and DIR/summary.json. Every file is written
+whole as soon as it is ready, so an interrupted run keeps what it found.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import ccd
+from ccd.figures import case_study_figure, robustness_figure
+from ccd.report import design_table
+
+__all__ = ["reproduce", "PAPER_TABLE1"]
+
+# Table 1 of Nash, Pangborn, Jain (values as printed; J* in kg).
+PAPER_TABLE1 = {
+    "OL CCD": {"C_c": 5.0, "C_h": 5.0, "T_f": 20.0, "R_s": 4.6, "M_f": 0.32, "M_r": 0.10,
+               "T_h": 49.9, "T_c": 34.7, "T_r": 19.6, "J": 2.81},
+    "rCCD": {"C_c": 5.0, "C_h": 5.0, "T_f": 20.0, "R_s": 4.9, "M_f": 0.35, "M_r": 0.10,
+             "T_h": 48.0, "T_c": 7.5, "T_r": 7.5, "J": 2.84},
+}
+
+DESIGNS = (("olccd", "OL CCD", {}),
+           ("rccd", "rCCD (paper)", {"tube": "horizon"}),
+           ("rccd_certified", "rCCD certified", {"tube": "mission"}))
+
+
+def _write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def table1_markdown(results: dict) -> str:
+    """Table 1 with our columns beside the paper's and the relative gaps over OL CCD."""
+    ol = results["olccd"]
+    names = [*ol.problem.param_names, *ol.problem.state_names]
+    cols = {"OL CCD (paper)": [], "rCCD (paper)": []}
+    for key, paper in (("OL CCD (paper)", PAPER_TABLE1["OL CCD"]),
+                       ("rCCD (paper)", PAPER_TABLE1["rCCD"])):
+        cols[key] = [f"{paper[n]:.4g}" for n in names] + [f"{paper['J']:.2f}"]
+    labels = [label for key, label, _ in DESIGNS if key in results]
+    table = design_table([results[k] for k, _, _ in DESIGNS if k in results], labels,
+                         markdown=True, extra=cols)
+    lines = ["# Table 1: optimal designs, OL CCD vs rCCD", "", table, ""]
+    paper_gap = PAPER_TABLE1["rCCD"]["J"] / PAPER_TABLE1["OL CCD"]["J"] - 1
+    for key, label, _ in DESIGNS[1:]:
+        if key in results:
+            gap = results[key].objective / ol.objective - 1
+            lines.append(f"- {label}: J* = {results[key].objective:.4f} kg, "
+                         f"{100 * gap:+.2f} % over OL CCD (paper: {100 * paper_gap:+.1f} %).")
+    lines += ["", "Only J*, C_c, C_h, M_f0 and M_r0 are meaningful to compare: T_f, R_s and the "
+              "initial temperatures do not enter the objective and are degenerate "
+              "(shared/TECHNICAL.md section 1; docs/scenario.md)."]
+    return "\n".join(lines) + "\n"
+
+
+def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
+              max_evals: int | None = None, progress: bool = True, seed: int = 0) -> dict:
+    """Run the whole reproduction; returns the summary written to DIR/summary.json."""
+    from tqdm import tqdm
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    problem = ccd.problems.get("dual_tank")
+    summary: dict = {"problem": "dual_tank", "timings_s": {}, "designs": {},
+                     "case_study_1": {}, "case_study_2": {}, "robustness": {}}
+    stages = tqdm(total=7, desc="reproduce", unit="stage", disable=not progress)
+    results: dict = {}
+
+    def write_summary():
+        _write_text(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
+
+    try:
+        t0 = time.perf_counter()
+        results["olccd"] = ccd.solve(problem, method="olccd")
+        results["olccd"].save(out / "olccd.h5")
+        summary["timings_s"]["olccd"] = time.perf_counter() - t0
+        stages.update()
+        for key, label, extra in DESIGNS[1:]:
+            stages.set_description(f"reproduce: {label}")
+            t0 = time.perf_counter()
+            opts = {"start": results["olccd"], "progress": progress, **extra}
+            if workers:
+                opts["workers"] = workers
+            if max_evals:
+                opts["max_evals"] = max_evals
+            results[key] = ccd.solve(problem, method="rccd", **opts)
+            results[key].save(out / f"{key}.h5")
+            summary["timings_s"][key] = time.perf_counter() - t0
+            stages.update()
+        for key, label, _ in DESIGNS:
+            r = results[key]
+            summary["designs"][key] = {
+                "label": label, "status": r.status.value, "objective_kg": r.objective,
+                "gap_over_olccd": r.objective / results["olccd"].objective - 1,
+                "design": r.design, "initial_state": r.initial_state,
+                "evaluations": r.stats.get("evaluations")}
+        _write_text(out / "table1.md", table1_markdown(results))
+        write_summary()
+
+        stages.set_description("reproduce: case studies")
+        t0 = time.perf_counter()
+        bounds = (problem.states[2].lb, problem.states[2].ub)
+        feasible = {k: r for k, r in results.items() if r.schedule is not None or k == "olccd"}
+        cs1 = {label: [ccd.simulate(results[k], "nominal", problem=problem)]
+               for k, label, _ in DESIGNS if k in feasible}
+        for (k, label, _), sims in zip([d for d in DESIGNS if d[0] in feasible], cs1.values(),
+                                       strict=True):
+            summary["case_study_1"][k] = _report_summary(sims[0].report)
+        case_study_figure(out / "cs1.png", cs1, problem.d_nominal, problem.t, bounds,
+                          "Case Study 1: perfect disturbance knowledge (nominal profile)")
+        cs2 = {label: [ccd.simulate(results[k], prof, problem=problem)
+                       for prof in ("profile1", "profile2")]
+               for k, label, _ in DESIGNS if k in feasible}
+        for (k, _, _), sims in zip([d for d in DESIGNS if d[0] in feasible], cs2.values(),
+                                   strict=True):
+            summary["case_study_2"][k] = {s.profile: _report_summary(s.report) for s in sims}
+        case_study_figure(out / "cs2.png", cs2, problem.d_nominal, problem.t, bounds,
+                          "Case Study 2: unplanned loads (Profile 1 solid, Profile 2 dotted)",
+                          profile_styles=("-", ":"), profile_labels=("P1", "P2"))
+        summary["timings_s"]["case_studies"] = time.perf_counter() - t0
+        write_summary()
+        stages.update(2)
+
+        stages.set_description("reproduce: robustness")
+        t0 = time.perf_counter()
+        reports = {label: ccd.robustness(results[k], n=n_draws, seed=seed, problem=problem)
+                   for k, label, _ in DESIGNS if k in feasible}
+        for (k, _, _), rep in zip([d for d in DESIGNS if d[0] in feasible], reports.values(),
+                                  strict=True):
+            summary["robustness"][k] = rep.summary()
+        robustness_figure(out / "robustness.png", reports)
+        summary["timings_s"]["robustness"] = time.perf_counter() - t0
+        stages.update(2)
+    except KeyboardInterrupt:
+        summary["interrupted"] = True
+        write_summary()
+        raise
+    finally:
+        stages.close()
+    summary["timings_s"]["total"] = sum(v for k, v in summary["timings_s"].items()
+                                        if k != "total")
+    write_summary()
+    return summary
+
+
+def _report_summary(report) -> dict:
+    return {"ok": report.ok, "max_state_violation": report.max_of("state"),
+            "max_violation": report.max_violation, "violated": report.violated()}

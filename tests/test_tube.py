@@ -1,0 +1,107 @@
+"""The mission tube (tube="mission") against exact reachable sets (issue: certified rCCD)."""
+
+import itertools
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import ccd
+from ccd.control.rmpc import RMPCOptions, RobustMPC
+from ccd.methods.rccd import Evaluator, RCCDOptions
+from ccd.plant import linearize
+from tests.test_rmpc import linear_problem
+
+
+def design_run(mpc, problem, x0, u0, p, steps):
+    """Design run of the controller; returns per-step (A, B, E, K) and tube states."""
+    x, u = x0.copy(), u0.copy()
+    state = mpc.initial_state(x0, u0, p)
+    models, states = [], [state]
+    for k in range(steps):
+        preview = problem.d_nominal[np.minimum(np.arange(k, k + mpc.N), problem.n_steps - 1)]
+        out, state = mpc.step(k, x, u, preview, p, state)
+        if not out.feasible:
+            return models, states, out
+        lin = linearize(mpc.lin, x, u, preview[0], p)
+        models.append((lin.A, lin.B, lin.E, out.K))
+        states.append(state)
+        x = np.array(mpc.F(x, out.u, problem.d_nominal[k], p)).ravel()
+        u = out.u
+    return models, states, None
+
+
+def support(state, a):
+    return a @ state.center + np.sum(np.abs(a @ state.G))
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10**6))
+def test_mission_tube_is_the_exact_reachable_set_of_a_linear_loop(seed):
+    pr = linear_problem(seed, 2, 1, 1, 0.02)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=2, tube="mission"))
+    p = np.array([0.5])
+    models, states, failed = design_run(mpc, pr, np.zeros(2), np.zeros(1), p, 4)
+    steps = len(models)
+    if steps < 2:
+        return  # nothing to compare (the random system could not be held robustly)
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(8, 2))
+    for k in range(1, steps + 1):
+        # all vertex sequences w_0 .. w_{k-1}: the deviation e_k of the deployed loop
+        reach = []
+        for seq in itertools.product((pr.w_lb[0], pr.w_ub[0]), repeat=k):
+            e = np.zeros(2)
+            for j in range(k):
+                A, B, E, K = models[j]
+                e = (A + B @ K) @ e + E[:, 0] * seq[j]
+            reach.append(e)
+        reach = np.array(reach)
+        for a in dirs:
+            assert abs(support(states[k], a) - np.max(reach @ a)) < 1e-10 * (
+                1 + abs(np.max(reach @ a)))
+
+
+def test_sampled_rollouts_never_leave_the_tube():
+    pr = linear_problem(11, 3, 2, 2, 0.03)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=3, tube="mission"))
+    p = np.array([0.5])
+    models, states, failed = design_run(mpc, pr, np.zeros(3), np.zeros(2), p, pr.n_steps)
+    assert failed is None, failed.reason
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=(20, 3))
+    for _ in range(300):
+        e = np.zeros(3)
+        for k, (A, B, E, K) in enumerate(models):
+            w = rng.uniform(pr.w_lb, pr.w_ub)
+            e = (A + B @ K) @ e + E @ w
+            h = np.array([support(states[k + 1], a) for a in dirs])
+            assert np.all(dirs @ e <= h + 1e-12)
+
+
+def test_total_mass_tube_grows_by_tau_times_exit_flow_half_width(dual_tank):
+    ev = Evaluator(dual_tank, RCCDOptions(tube="mission"))
+    mpc = ev.controller
+    # a generous design, robustly feasible over the whole mission with the mission tube
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    p, x0, u0 = ev.split(z)
+    models, states, failed = design_run(mpc, dual_tank, x0, u0, p, dual_tank.n_steps)
+    assert failed is None, failed.reason
+    v = np.array([1.0, 1.0, 0, 0, 0])
+    half_width = 0.5 * (dual_tank.w_ub[2] - dual_tank.w_lb[2])
+    for k in range(1, len(states)):
+        assert abs(np.sum(np.abs(v @ states[k].G)) - k * dual_tank.dt * half_width) < 1e-12
+
+
+def test_horizon_tube_keeps_no_generators(dual_tank):
+    mpc = RobustMPC(dual_tank, RMPCOptions(tube="horizon"))
+    assert mpc.initial_state(None, None, None).G is None
+
+
+def test_certified_evaluation_is_stricter_than_the_paper(dual_tank):
+    """The same design: every step the certified loop accepts, the paper's loop accepts."""
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
+    paper = Evaluator(dual_tank, RCCDOptions()).evaluate(z)
+    certified = Evaluator(dual_tank, RCCDOptions(tube="mission")).evaluate(z)
+    assert paper.feasible
+    assert certified.k_fail <= paper.k_fail
