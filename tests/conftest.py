@@ -34,3 +34,12 @@ def maps(dual_tank):
 
 
 np.set_printoptions(precision=4, suppress=True)
+
+
+@pytest.fixture(scope="session")
+def rccd_small(dual_tank, olccd_result):
+    """A feasible rCCD design from a small budget (enough for deployment tests)."""
+    import ccd
+    r = ccd.solve(dual_tank, method="rccd", max_evals=60, workers=2, start=olccd_result)
+    assert r.status.ok, r.message
+    return r
