@@ -102,6 +102,8 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
             results[key].save(out / f"{key}.h5")
             summary["timings_s"][key] = time.perf_counter() - t0
             stages.update()
+            if results[key].status is ccd.Status.INTERRUPTED:
+                raise KeyboardInterrupt
         for key, label, _ in DESIGNS:
             r = results[key]
             summary["designs"][key] = {

@@ -301,9 +301,7 @@ class _Search:
                 self.trace.append((len(self.history), time.perf_counter() - self._t0, f))
             if h > 0 and (self.best_infeasible is None or h < self.best_infeasible[2]):
                 self.best_infeasible = (z, f, h, reason)
-            if self.phase_one:
-                out = f"{h}"
-            elif self.binary:
+            if self.binary and not self.phase_one:
                 out = f"{f} {1.0 if h > 0 else 0.0}"
             else:
                 out = f"{f} {h}"
@@ -328,8 +326,7 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
     fmt = " ".join
     params = [
         f"DIMENSION {x0.size}",
-        "BB_OUTPUT_TYPE OBJ" if phase_one else
-        ("BB_OUTPUT_TYPE OBJ EB" if search.binary else "BB_OUTPUT_TYPE OBJ PB"),
+        "BB_OUTPUT_TYPE OBJ EB" if search.binary and not phase_one else "BB_OUTPUT_TYPE OBJ PB",
         f"MAX_BB_EVAL {budget}",
         f"BB_MAX_BLOCK_SIZE {options.block_size}",
         f"SEED {options.seed}",
@@ -337,8 +334,8 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
         f"INITIAL_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.frame * rng)} )",
         f"MIN_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.min_frame * rng)} )",
     ]
-    if phase_one:  # the objective is the violation itself: stop as soon as it reaches 0
-        params.append("F_TARGET 0.0")
+    if phase_one:  # the graded search, stopped at its first feasible point
+        params.append("STOP_IF_FEASIBLE true")
     params += list(options.nomad)
     PyNomad.resetRandomNumberGenerator()
     PyNomad.setSeed(options.seed)
@@ -423,6 +420,9 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
 
 def _finish(problem, options, evaluator, out, search, t0, stats, bar) -> Result:
     history = search.history
+    # NOMAD installs its own SIGINT handler and stops with "Ctrl-C" in its stop reason
+    if out is not None and "ctrl-c" in str(out.get("stop_reason", "")).lower():
+        search.interrupted = True
     n_evals = len(history) + stats.get("phase_one_evals", 0)
     n_feasible = sum(1 for r in history if r[2] == 0.0)
     stats.update({"evaluations": n_evals, "feasible_share": n_feasible / max(len(history), 1),
