@@ -29,9 +29,14 @@ PAPER_TABLE1 = {
              "T_h": 48.0, "T_c": 7.5, "T_r": 7.5, "J": 2.84},
 }
 
+# The certified run starts from the paper-faithful design with a finer initial frame, and makes
+# the reservoir flow m_f an expensive feedback actuator (LQR weight x100): reservoir fluid is
+# consumed, so feedback on m_f drains the reservoir by amounts the mission tube must budget;
+# m_r returns its fluid to the loop (docs/scenario.md, measured: J 2.98 -> 2.84 kg).
+CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "frame": 0.01, "max_evals": 800}
 DESIGNS = (("olccd", "OL CCD", {}),
            ("rccd", "rCCD (paper)", {"tube": "horizon"}),
-           ("rccd_certified", "rCCD certified", {"tube": "mission"}))
+           ("rccd_certified", "rCCD certified", CERTIFIED))
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -93,7 +98,8 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
         for key, label, extra in DESIGNS[1:]:
             stages.set_description(f"reproduce: {label}")
             t0 = time.perf_counter()
-            opts = {"start": results["olccd"], "progress": progress, **extra}
+            start = results["rccd"] if key == "rccd_certified" else results["olccd"]
+            opts = {"start": start, "progress": progress, **extra}
             if workers:
                 opts["workers"] = workers
             if max_evals:

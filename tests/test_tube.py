@@ -62,6 +62,19 @@ def test_mission_tube_is_the_exact_reachable_set_of_a_linear_loop(seed):
                 1 + abs(np.max(reach @ a)))
 
 
+def test_curvature_allowance_vanishes_on_a_linear_plant():
+    pr = linear_problem(5, 2, 1, 1, 0.02)
+    p = np.array([0.5])
+    plain = RobustMPC(pr, RMPCOptions(horizon=2, tube="mission"))
+    curved = RobustMPC(pr, RMPCOptions(horizon=2, tube="mission", curvature=True))
+    _, a, _ = design_run(plain, pr, np.zeros(2), np.zeros(1), p, 4)
+    _, b, _ = design_run(curved, pr, np.zeros(2), np.zeros(1), p, 4)
+    assert len(a) == len(b) > 1
+    for sa, sb in zip(a, b, strict=True):
+        for d in np.eye(2):
+            assert abs(support(sa, d) - support(sb, d)) < 1e-9
+
+
 def test_sampled_rollouts_never_leave_the_tube():
     pr = linear_problem(11, 3, 2, 2, 0.03)
     mpc = RobustMPC(pr, RMPCOptions(horizon=3, tube="mission"))

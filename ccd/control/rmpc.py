@@ -78,6 +78,12 @@ class RMPCOptions:
     check_tol : float
         Largest violation (in units of each row's range) accepted when the returned C is
         checked against the tightened rows; above it the step is infeasible.
+    curvature : bool
+        ``tube="mission"`` only: add to the tube, every step, a box for the linearisation
+        error, 0.5 D'|H_i|D per state i with H_i the Hessian of the one-step map in (x, u, d)
+        at the design run and D the tube's half-widths (an estimate: exact for quadratic maps).
+        Off by default: on the dual tank the box accumulates in the slow cooler mode and the
+        robust problem becomes infeasible within 30 steps (docs/robust-mpc.md).
     """
 
     horizon: int = 10
@@ -88,6 +94,7 @@ class RMPCOptions:
     lqr_r: Mapping[str, float] | None = None
     cost_r: Mapping[str, float] | None = None
     check_tol: float = 1e-8
+    curvature: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -169,6 +176,9 @@ class RobustMPC:
         self.F = F if F is not None else one_step_map(problem)
         self.lin = Packed(linearization(problem, self.F))
         self.F_step = Packed(self.F)
+        self._hess = None
+        if self.options.tube == "mission" and self.options.curvature:
+            self._hess = Packed(_hessians(problem, self.F))
         pr, opt = problem, self.options
         self.N = opt.horizon
         self.x_range = _ranges(pr.lb("states"), pr.ub("states"))
@@ -229,7 +239,7 @@ class RobustMPC:
 
     # ------------------------------------------------------------------ protocol
     def initial_state(self, x0: np.ndarray, u0: np.ndarray, p: np.ndarray) -> RMPCState:
-        """Empty warm start; an empty tube (the mission starts exactly at x0)."""
+        """No tube for tube="horizon"; an empty tube for "mission" (it starts exactly at x0)."""
         pr = self.problem
         if self.options.tube == "mission":
             return RMPCState(G=np.zeros((pr.n_x, 0)), G_u=np.zeros((pr.n_u, 0)),
@@ -326,7 +336,7 @@ class RobustMPC:
         outcome = StepOutcome(True, "", u_e + c0, c0, K, x, u_e,
                               {"status": status, "violation": viol, "n_controllable": n_c,
                                "cost": float(C @ (self.H / 2) @ C), "C": C})
-        return outcome, self._next_state(state, lin, K, C)
+        return outcome, self._next_state(state, lin, K, C, (x, u_e + c0, d_e, p))
 
     # ------------------------------------------------------------------ prediction
     def parameters(self, lin, K, preview, x_e, u_e, d_e) -> dict:
@@ -453,7 +463,29 @@ class RobustMPC:
         lo, hi = self.tightened_bounds(z0, Zw, n_active, t_margin, t_shift)
         if np.max(lo - hi) > self.options.check_tol:
             return self._empty_band(lo - hi)
-        return f"robust QP infeasible (qpOASES: {status})"
+        return f"robust QP infeasible (qpOASES: {status}); {self._conflict(Zc, lo, hi)}"
+
+    def _conflict(self, Zc, lo, hi) -> str:
+        """Rows that must give way: min sum(slack) s.t. lo - s <= A C <= hi + s (an LP)."""
+        import scipy.optimize
+        A = Zc / self.rows.scale[:, None]
+        n_rows, n_c = A.shape
+        fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+        # variables [C, s]; rows: -A C - s <= -lo (finite lo), A C - s <= hi (finite hi)
+        blocks = [np.hstack([-A[fin_lo], -np.eye(n_rows)[fin_lo]]),
+                  np.hstack([A[fin_hi], -np.eye(n_rows)[fin_hi]])]
+        rhs = np.concatenate([-lo[fin_lo], hi[fin_hi]])
+        cost = np.concatenate([np.zeros(n_c), np.ones(n_rows)])
+        res = scipy.optimize.linprog(cost, A_ub=np.vstack(blocks), b_ub=rhs,
+                                     bounds=[(None, None)] * n_c + [(0, None)] * n_rows,
+                                     method="highs")
+        if not res.success:
+            return "conflicting rows not identified"
+        slack = res.x[n_c:]
+        worst = np.argsort(slack)[::-1][:3]
+        parts = [f"{self.rows.labels[i]} short by {slack[i]:.3g}" for i in worst
+                 if slack[i] > self.options.check_tol]
+        return "rows in conflict (range units): " + ", ".join(parts)
 
     def tightened_bounds(self, z0, Zw, n_active, t_margin=0.0, t_shift=0.0):
         """Scaled tightened bounds (numpy) from the row maps; for checks and tests."""
@@ -468,13 +500,25 @@ class RobustMPC:
         return lo, hi
 
     # ------------------------------------------------------------------ tube
-    def _next_state(self, state: RMPCState, lin, K, C) -> RMPCState:
+    def _next_state(self, state: RMPCState, lin, K, C, point) -> RMPCState:
+        """Propagate the mission tube: e_{k+1} = Phi e_k + E w_k (+ curvature box)."""
         pr = self.problem
         if state.G is None:
             return state
         Phi = lin.A + lin.B @ K
-        G = np.hstack([Phi @ state.G, lin.E * self.w_r[None, :]])
-        G_u = np.hstack([K @ state.G, np.zeros((pr.n_u, pr.n_d))])
+        new = [Phi @ state.G, lin.E * self.w_r[None, :]]
+        new_u = [K @ state.G, np.zeros((pr.n_u, pr.n_d))]
+        if self._hess is not None:
+            # half-widths of the deviations of (x, u, d) over this step, and the second-order
+            # remainder 0.5 D'|H_i|D of each state's one-step map
+            half = np.concatenate([np.sum(np.abs(state.G), axis=1),
+                                   np.sum(np.abs(K @ state.G), axis=1), self.w_r])
+            H = self._hess(*point)[0].reshape(pr.n_x, half.size, half.size)
+            rho = 0.5 * np.einsum("i,kij,j->k", half, np.abs(H), half)
+            new.append(np.diag(rho))
+            new_u.append(np.zeros((pr.n_u, pr.n_x)))
+        G = np.hstack(new)
+        G_u = np.hstack(new_u)
         keep = np.any(G != 0, axis=0) | np.any(G_u != 0, axis=0)
         return RMPCState(G=G[:, keep], G_u=G_u[:, keep],
                          center=Phi @ state.center + lin.E @ self.w_c,
@@ -536,3 +580,13 @@ def symbolic_rows(mpc: RobustMPC, C, W, e, e_u, par) -> ca.MX:
     rows = mpc.rows
     return ca.vertcat(*(groups[kd][i][j] for kd, j, i in
                         zip(rows.kind, rows.signal, rows.step, strict=True)))
+
+
+def _hessians(problem: Problem, F: ca.Function) -> ca.Function:
+    """(x, u, d, p) -> Hessians of each state's one-step map in z = (x, u, d), stacked."""
+    x, u = ca.SX.sym("x", problem.n_x), ca.SX.sym("u", problem.n_u)
+    d, p = ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p)
+    z = ca.vertcat(x, u, d)
+    xn = F(x, u, d, p)
+    H = ca.vertcat(*(ca.vec(ca.hessian(xn[i], z)[0]) for i in range(problem.n_x)))
+    return ca.Function("one_step_hessians", [x, u, d, p], [H])

@@ -72,7 +72,7 @@ class RCCDOptions:
     start : {"olccd", "midpoint"}, Result or array
         Starting design: the OL CCD design (default, solved first), the middle of the bounds,
         a Result (its p, x0, u0) or a decision vector z = (p, x0, u0).
-    solver, bryson, lqr_q, lqr_r, cost_r
+    solver, curvature, bryson, lqr_q, lqr_r, cost_r
         rMPC options (``ccd.control.rmpc.RMPCOptions``).
     integrator, substeps
         Plant one-step map (RK4 with substeps, or cvodes).
@@ -91,12 +91,13 @@ class RCCDOptions:
     horizon: int = 10
     tube: Literal["horizon", "mission"] = "horizon"
     constraint: Literal["graded", "binary"] = "graded"
-    max_evals: int = 1500
+    max_evals: int = 1000
     seed: int = 0
     workers: int | None = None
     block_size: int = 8
     start: Any = "olccd"
     solver: Literal["qpoases", "ipopt"] = "qpoases"
+    curvature: bool = False
     bryson: bool = True
     lqr_q: Mapping[str, float] | None = None
     lqr_r: Mapping[str, float] | None = None
@@ -141,7 +142,7 @@ class RCCDOptions:
     def rmpc_options(self) -> RMPCOptions:
         """The inner controller's options."""
         return RMPCOptions(horizon=self.horizon, solver=self.solver, tube=self.tube,
-                           bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
+                           curvature=self.curvature, bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
                            cost_r=self.cost_r)
 
 
