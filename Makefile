@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= results
 
-.PHONY: run test test-slow bench clean
+.PHONY: run test test-slow bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,9 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check ccd tests bench examples
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

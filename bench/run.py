@@ -90,16 +90,21 @@ def rmpc(out: dict) -> None:
         mpc = RobustMPC(problem, RMPCOptions(solver=solver))
         state = mpc.initial_state(None, None, p)
 
-        def run_steps():
+        def run_steps(mpc=mpc, state=state):
             for k, x, u, prev in steps:
                 mpc.step(k, x, u, prev, p, state)
         out[f"rmpc_step_{'qp' if solver == 'qpoases' else 'nlp'}_s"] = (
             median_time(run_steps, 5) / len(steps))
     out["rmpc_step_nlp_over_qp"] = out["rmpc_step_nlp_s"] / out["rmpc_step_qp_s"]
     out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
+    # horizon against mission tube on one design feasible for both (a whole mission each)
+    both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     mission = Evaluator(problem, RCCDOptions(tube="mission"))
-    out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(FEASIBLE), 7)
-    out["inner_eval_mission_over_horizon"] = out["inner_eval_mission_s"] / out["inner_eval_s"]
+    assert ev.evaluate(both).feasible and mission.evaluate(both).feasible  # noqa: S101
+    out["inner_eval_horizon_s"] = median_time(lambda: ev.evaluate(both), 7)
+    out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(both), 7)
+    out["inner_eval_mission_over_horizon"] = (out["inner_eval_mission_s"]
+                                              / out["inner_eval_horizon_s"])
 
 
 @section

@@ -29,7 +29,8 @@ from ccd.robustness import robustness
 from ccd.simulate import simulate
 
 __all__ = [
-    "__version__", "solve", "load", "simulate", "robustness", "method_names", "problems", "Problem", "Signal", "Result",
+    "__version__", "solve", "load", "simulate", "robustness", "method_names", "problems",
+    "Problem", "Signal", "Result",
     "Schedule", "Status", "CCDError", "ProblemDefinitionError", "UnknownNameError",
     "SolverFailure", "NotStabilizableError",
 ]

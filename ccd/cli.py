@@ -89,13 +89,18 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from ccd.reproduce import reproduce
-    reproduce(Path(args.out), n_draws=args.draws, workers=args.workers,
-              max_evals=args.max_evals, progress=not args.quiet)
+    summary = reproduce(Path(args.out), n_draws=args.draws, workers=args.workers,
+                        max_evals=args.max_evals, progress=not args.quiet, reuse=args.reuse)
+    print((Path(args.out) / "table1.md").read_text())
+    for key, rob in summary["robustness"].items():
+        print(f"robustness {key:15s} {rob['violating']:4d}/{rob['n']} draws violate "
+              f"(worst {rob['worst']:+.4f} of range)")
+    print(f"wrote {args.out}/ in {summary['timings_s']['total']:.0f} s")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``ccd`` command."""
+    """Build the argument parser of the ``ccd`` command."""
     parser = argparse.ArgumentParser(prog="ccd", description="Control co-design with CasADi.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -131,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--draws", type=int, default=1000, help="robustness draws (default 1000)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--max-evals", dest="max_evals", type=int, default=None)
+    p.add_argument("--reuse", action="store_true",
+                   help="load designs already saved in OUT instead of solving them again")
     p.set_defaults(func=_cmd_reproduce)
     return parser
 

@@ -1,5 +1,7 @@
-"""Figures of the reproduction (PNG, legible at paper size): Case Studies 1 and 2 (the paper's
-Figs. 3 and 4) and the robustness certificate."""
+"""Figures of the reproduction (PNG, legible at paper size).
+
+Case Studies 1 and 2 (the paper's Figs. 3 and 4) and the robustness certificate.
+"""
 
 from __future__ import annotations
 
@@ -72,7 +74,8 @@ def case_study_figure(path, runs: Mapping[str, Sequence], planned: np.ndarray, t
     ax_d.set_title("(a) heat load and exit flow")
     h1, l1 = ax_d.get_legend_handles_labels()
     h2, l2 = ax_me.get_legend_handles_labels()
-    ax_d.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right", ncol=2)
+    ax_d.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper center", ncol=3,
+                bbox_to_anchor=(0.5, -0.08), frameon=False)
     for (label, sims), color in zip(runs.items(), COLORS, strict=False):
         for sim, style, lab in zip(sims, profile_styles, profile_labels, strict=False):
             name = f"{label} {lab}".strip()
@@ -105,9 +108,14 @@ def robustness_figure(path, reports: Mapping[str, object], threshold: float = 1e
     fig, ax = plt.subplots(figsize=(7, 4))
     values = {k: np.asarray(r.worst_per_draw) for k, r in reports.items()}
     finite = np.concatenate([v[np.isfinite(v)] for v in values.values()])
-    lo = min(finite.min(), -0.02) if finite.size else -0.02
-    hi = max(finite.max(), 2 * threshold) if finite.size else 0.1
-    bins = np.linspace(lo, hi, 60)
+    lo = min(finite.min(), -1e-3) if finite.size else -1e-2
+    hi = max(finite.max(), 10 * threshold) if finite.size else 0.1
+    # symmetric-log axis: the draws inside the bounds and the small and large violations
+    # all stay visible
+    lin = 1e-5
+    bins = np.concatenate([-np.geomspace(-lo, lin, 15), np.linspace(-lin, lin, 3)[1:-1],
+                           np.geomspace(lin, hi * 1.05, 40)])
+    ax.set_xscale("symlog", linthresh=lin)
     for (label, v), color in zip(values.items(), COLORS, strict=False):
         r = reports[label]
         ax.hist(v, bins=bins, alpha=0.55, color=color,

@@ -52,8 +52,10 @@ class Decomposition:
 
     @property
     def uncontrollable_left(self) -> np.ndarray:
-        """Rows v (n - n_c, n), unit norm, with v A^k B = 0 for all k: the quantities no input
-        moves (for the dual tank, the total mass M_f + M_r)."""
+        """Rows v (n - n_c, n), unit norm, with v A^k B = 0 for all k.
+
+        They are the quantities no input moves (for the dual tank, the total mass M_f + M_r).
+        """
         rows = self.T_inv[self.n_controllable:, :]
         norms = np.linalg.norm(rows, axis=1, keepdims=True)
         return rows / np.where(norms > 0, norms, 1.0)

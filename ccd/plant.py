@@ -161,8 +161,7 @@ def linearization(problem: Problem, F: ca.Function) -> ca.Function:
 
 
 def linearize(lin, x, u, d, p) -> Linearization:
-    """Evaluate a function from :func:`linearization` (or its :class:`Packed` form) into
-    numpy arrays."""
+    """Evaluate a function from :func:`linearization` (or its Packed form) into arrays."""
     if isinstance(lin, Packed):
         g, A, B, E, h, Hx, Hu, Hd = lin(x, u, d, p)
     else:
@@ -221,6 +220,7 @@ class Packed:
         self.source = fn
 
     def __call__(self, *args) -> list[np.ndarray]:
+        """Evaluate with numpy arguments in fn's input order; outputs in fn's shapes."""
         z = np.concatenate([np.asarray(a, float).reshape(-1, order="F") for a in args])
         flat = np.asarray(self.fn(z.tolist()).nonzeros())
         return [part.reshape(shape, order="F") for part, shape in

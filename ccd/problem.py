@@ -372,7 +372,7 @@ class Problem:
         return getattr(self, group)
 
     def profile(self, name: str = "nominal") -> np.ndarray:
-        """A named disturbance profile (n_steps, n_d); ``"nominal"`` is ``d_nominal``."""
+        """Return a named disturbance profile (n_steps, n_d); ``"nominal"`` is d_nominal."""
         if name == "nominal":
             return self.d_nominal
         if name not in self.profiles:
@@ -414,7 +414,7 @@ class Problem:
         return arr
 
     def design_objective(self, p: Any, x0: Any) -> Any:
-        """What the optimisers minimise: J plus the weighted tie-break (if any)."""
+        """Return what the optimisers minimise: J plus the weighted tie-break (if any)."""
         obj = self.objective(p, x0)
         if self.tie_break is not None and self.tie_break_weight > 0:
             obj = obj + self.tie_break_weight * self.tie_break(p, x0)

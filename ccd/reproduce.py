@@ -62,7 +62,7 @@ def table1_markdown(results: dict) -> str:
     table = design_table([results[k] for k, _, _ in DESIGNS if k in results], labels,
                          markdown=True, extra=cols)
     lines = ["# Table 1: optimal designs, OL CCD vs rCCD", "", table, ""]
-    paper_gap = PAPER_TABLE1["rCCD"]["J"] / PAPER_TABLE1["OL CCD"]["J"] - 1
+    paper_gap = 0.010  # "just 1.0 % higher" (the paper's text; 2.84/2.81 rounds to 1.1 %)
     for key, label, _ in DESIGNS[1:]:
         if key in results:
             gap = results[key].objective / ol.objective - 1
@@ -75,8 +75,13 @@ def table1_markdown(results: dict) -> str:
 
 
 def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
-              max_evals: int | None = None, progress: bool = True, seed: int = 0) -> dict:
-    """Run the whole reproduction; returns the summary written to DIR/summary.json."""
+              max_evals: int | None = None, progress: bool = True, seed: int = 0,
+              reuse: bool = False) -> dict:
+    """Run the whole reproduction; returns the summary written to DIR/summary.json.
+
+    With ``reuse``, designs already saved in DIR (from an earlier or interrupted run) are
+    loaded instead of solved again; the case studies, figures and tables are redone.
+    """
     from tqdm import tqdm
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -90,13 +95,29 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
         _write_text(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
 
     try:
+        def saved(key):
+            path = out / f"{key}.h5"
+            if reuse and path.exists():
+                r = ccd.load(path)
+                if r.status.ok and r.status is not ccd.Status.INTERRUPTED:
+                    summary["timings_s"][key] = r.stats.get("t_total_s",
+                                                            r.stats.get("t_solve_s", 0.0))
+                    summary.setdefault("reused", []).append(key)
+                    return r
+            return None
+
         t0 = time.perf_counter()
-        results["olccd"] = ccd.solve(problem, method="olccd")
+        results["olccd"] = saved("olccd") or ccd.solve(problem, method="olccd")
         results["olccd"].save(out / "olccd.h5")
-        summary["timings_s"]["olccd"] = time.perf_counter() - t0
+        summary["timings_s"].setdefault("olccd", time.perf_counter() - t0)
         stages.update()
         for key, label, extra in DESIGNS[1:]:
             stages.set_description(f"reproduce: {label}")
+            again = saved(key)
+            if again is not None:
+                results[key] = again
+                stages.update()
+                continue
             t0 = time.perf_counter()
             start = results["rccd"] if key == "rccd_certified" else results["olccd"]
             opts = {"start": start, "progress": progress, **extra}
@@ -126,7 +147,7 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
         feasible = {k: r for k, r in results.items() if r.schedule is not None or k == "olccd"}
         cs1 = {label: [ccd.simulate(results[k], "nominal", problem=problem)]
                for k, label, _ in DESIGNS if k in feasible}
-        for (k, label, _), sims in zip([d for d in DESIGNS if d[0] in feasible], cs1.values(),
+        for (k, _, _), sims in zip([d for d in DESIGNS if d[0] in feasible], cs1.values(),
                                        strict=True):
             summary["case_study_1"][k] = _report_summary(sims[0].report)
         case_study_figure(out / "cs1.png", cs1, problem.d_nominal, problem.t, bounds,

@@ -115,7 +115,7 @@ class Schedule:
     u_e: np.ndarray
 
     def input(self, k: int, x: np.ndarray, u_lb: np.ndarray, u_ub: np.ndarray) -> np.ndarray:
-        """The deployed input at step k for measured state x."""
+        """Return the deployed input at step k for the measured state x."""
         u = self.c[k] + self.K[k] @ (np.asarray(x) - self.x_e[k]) + self.u_e[k]
         return np.clip(u, u_lb, u_ub)
 
@@ -196,11 +196,12 @@ class Result:
 
 def provenance() -> dict:
     """Versions of ccd and of the solvers, the Python version and the time."""
+    from importlib.metadata import PackageNotFoundError, version
+
     import casadi
     import scipy
 
     from ccd import __version__
-    from importlib.metadata import PackageNotFoundError, version
     try:
         nomad = version("PyNomadBBO")
     except PackageNotFoundError:

@@ -27,7 +27,7 @@ def problem_of(result: Result) -> Problem:
 
 
 def disturbance_of(problem: Problem, result: Result, disturbance) -> tuple[np.ndarray, str]:
-    """A disturbance profile from None (the design's own), a profile name or an array."""
+    """Return a profile from None (the design's own), a profile name or an array."""
     if disturbance is None:
         return np.asarray(result.d, float), "design profile"
     if isinstance(disturbance, str):
@@ -77,8 +77,8 @@ class ConstraintReport:
         lines = [f"{'constraint':{width}s}  kind   largest violation (share of range)  steps"]
         for name, kind, v, steps in self.rows:
             where = "" if v <= self.tol else _ranges(steps)
-            lines.append(f"{name:{width}s}  {kind:5s}  {v:+.3e}{'  VIOLATED' if v > self.tol else ''}"
-                         f"  {where}")
+            flag = "  VIOLATED" if v > self.tol else ""
+            lines.append(f"{name:{width}s}  {kind:5s}  {v:+.3e}{flag}  {where}")
         lines.append("all constraints hold" if self.ok else
                      f"violated: {', '.join(self.violated())}")
         return "\n".join(lines)

@@ -5,7 +5,8 @@ from hypothesis import strategies as st
 
 
 def _vec(lo, hi):
-    return st.tuples(*(st.floats(float(a), float(b), allow_nan=False) for a, b in zip(lo, hi)))
+    return st.tuples(*(st.floats(float(a), float(b), allow_nan=False)
+                       for a, b in zip(lo, hi, strict=True)))
 
 
 def dual_tank_points(problem):

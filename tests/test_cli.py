@@ -24,3 +24,14 @@ def test_errors_are_one_line_and_nonzero(capsys):
     assert main(["solve", "dual_tank", "--method", "olccd", "-o", "bogus=1"]) == 2
     assert "unknown option 'bogus'" in capsys.readouterr().err
     assert main(["show", "/nonexistent/x.h5"]) == 2
+
+
+def test_simulate_prints_the_report_and_flags_violations(tmp_path, capsys, olccd_result):
+    path = olccd_result.save(tmp_path / "ol.h5")
+    assert main(["simulate", str(path), "--profile", "nominal", "--integrator", "rk4"]) == 0
+    assert "all constraints hold" in capsys.readouterr().out
+    # the open-loop design fails the lower-than-planned loads (Case Study 2)
+    assert main(["simulate", str(path), "--profile", "profile2", "--integrator", "rk4"]) == 1
+    assert "T_h lower" in capsys.readouterr().out
+    assert main(["simulate", str(path), "--profile", "profil2"]) == 2
+    assert "Did you mean 'profile2'" in capsys.readouterr().err

@@ -2,10 +2,9 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
+import ccd
 from ccd.plant import linearize, rollout
 from tests.strategies import dual_tank_points
-
-import ccd
 
 PROBLEM = ccd.problems.get("dual_tank")
 

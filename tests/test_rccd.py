@@ -93,3 +93,12 @@ def test_full_rccd_within_three_percent_of_ol(dual_tank, olccd_result):
     X = replay(dual_tank, r)
     lb, ub = dual_tank.lb("states"), dual_tank.ub("states")
     assert np.all(X >= lb - 1e-9 * (ub - lb)) and np.all(X <= ub + 1e-9 * (ub - lb))
+
+
+def test_bad_start_and_draw_count_are_named(dual_tank, olccd_result):
+    with pytest.raises(ccd.ProblemDefinitionError, match="start has 3 values; expected 11"):
+        ccd.solve(dual_tank, method="rccd", start=[1.0, 2.0, 3.0], max_evals=2)
+    with pytest.raises(ccd.ProblemDefinitionError, match="start = 'ol'"):
+        ccd.solve(dual_tank, method="rccd", start="ol")
+    with pytest.raises(ccd.ProblemDefinitionError, match="n = 0"):
+        ccd.robustness(olccd_result, n=0)

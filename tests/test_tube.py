@@ -6,7 +6,6 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import ccd
 from ccd.control.rmpc import RMPCOptions, RobustMPC
 from ccd.methods.rccd import Evaluator, RCCDOptions
 from ccd.plant import linearize

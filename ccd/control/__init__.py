@@ -48,7 +48,7 @@ class InnerController(Protocol):
     """Protocol of an inner controller (see the module docstring)."""
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray, p: np.ndarray) -> Any:
-        """Controller state before the first step."""
+        """Return the controller state before the first step."""
 
     def step(self, k: int, x: np.ndarray, u_prev: np.ndarray, preview: np.ndarray,
              p: np.ndarray, state: Any) -> tuple[StepOutcome, Any]:

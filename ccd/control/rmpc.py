@@ -30,10 +30,10 @@ at the last sample and constrains nothing).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 import contextlib
 import os
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 

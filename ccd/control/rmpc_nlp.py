@@ -1,5 +1,6 @@
-"""Reference path of the robust MPC: the robust problem as an NLP in CasADi Opti, solved by
-IPOPT (the paper's YALMIP + IPOPT route).
+"""Reference path of the robust MPC: the robust problem as an NLP in CasADi Opti and IPOPT.
+
+This is the paper's YALMIP + IPOPT route.
 
 It shares the model (``symbolic_rows``: forward simulation of the linear model) with the QP
 path but not the solver: the robust counterpart of each row is imposed as the nonlinear

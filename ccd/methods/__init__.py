@@ -33,7 +33,7 @@ def register_method(name: str, run: Callable[..., Any], options: type) -> None:
 
 
 def method_names() -> tuple[str, ...]:
-    """Registered method names."""
+    """Return the registered method names."""
     _load_builtins()
     return tuple(sorted(_METHODS))
 
@@ -94,6 +94,18 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
             f"({', '.join(registry.names())})."
         )
     return _METHODS[method].run(problem, opts)
+
+
+def finish(result, on_failure: str, what: str):
+    """Return a result; if it holds no feasible design, warn or (``"raise"``) raise."""
+    import warnings
+
+    from ccd.errors import SolverFailure
+    if not result.status.ok:
+        if on_failure == "raise":
+            raise SolverFailure(f"{what}: {result.message}")
+        warnings.warn(f"{what}: {result.message}", RuntimeWarning, stacklevel=4)
+    return result
 
 
 def _load_builtins() -> None:

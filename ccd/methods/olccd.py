@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import logging
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
-from ccd.errors import ProblemDefinitionError, SolverFailure
-from ccd.methods import register_method
+from ccd.errors import ProblemDefinitionError
+from ccd.methods import finish, register_method
 from ccd.plant import Integrator, one_step_map
 from ccd.problem import Problem
 from ccd.result import ProblemSummary, Result, Status, provenance
@@ -92,11 +91,7 @@ def run(problem: Problem, options: OLCCDOptions) -> Result:
                "profile": options.profile, "integrator": options.integrator},
         provenance=provenance(),
     )
-    if not status.ok:
-        if options.on_failure == "raise":
-            raise SolverFailure(f"olccd did not converge: {message}")
-        warnings.warn(f"olccd did not converge: {message}", RuntimeWarning, stacklevel=3)
-    return result
+    return finish(result, options.on_failure, "olccd did not converge")
 
 
 register_method("olccd", run, OLCCDOptions)

@@ -30,7 +30,6 @@ import multiprocessing as mp
 import os
 import signal
 import time
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -38,8 +37,8 @@ from typing import Any, Literal
 import numpy as np
 
 from ccd.control.rmpc import RMPCOptions, RobustMPC
-from ccd.errors import ProblemDefinitionError, SolverFailure
-from ccd.methods import register_method
+from ccd.errors import ProblemDefinitionError
+from ccd.methods import finish, register_method
 from ccd.plant import Integrator, one_step_map
 from ccd.problem import Problem
 from ccd.result import ProblemSummary, Result, Schedule, Status, provenance
@@ -140,9 +139,10 @@ class RCCDOptions:
         object.__setattr__(self, "nomad", tuple(self.nomad))
 
     def rmpc_options(self) -> RMPCOptions:
-        """The inner controller's options."""
+        """Return the inner controller's options."""
         return RMPCOptions(horizon=self.horizon, solver=self.solver, tube=self.tube,
-                           curvature=self.curvature, bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
+                           curvature=self.curvature, bryson=self.bryson, lqr_q=self.lqr_q,
+                           lqr_r=self.lqr_r,
                            cost_r=self.cost_r)
 
 
@@ -190,7 +190,7 @@ class Evaluator:
         self.bounds = decision_bounds(problem)
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """z -> (p, x0, u0)."""
+        """Z -> (p, x0, u0)."""
         pr = self.problem
         z = np.asarray(z, float)
         return z[:pr.n_p], z[pr.n_p:pr.n_p + pr.n_x], z[pr.n_p + pr.n_x:]
@@ -327,7 +327,7 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
     fmt = " ".join
     params = [
         f"DIMENSION {x0.size}",
-        "BB_OUTPUT_TYPE OBJ EB" if search.binary and not phase_one else "BB_OUTPUT_TYPE OBJ PB",
+        "BB_OUTPUT_TYPE OBJ " + ("EB" if search.binary and not phase_one else "PB"),
         f"MAX_BB_EVAL {budget}",
         f"BB_MAX_BLOCK_SIZE {options.block_size}",
         f"SEED {options.seed}",
@@ -463,11 +463,7 @@ def _finish(problem, options, evaluator, out, search, t0, stats, bar) -> Result:
     )
     log.info("rccd: %s, objective %.6g, %d evaluations in %.1f s", message, ev.objective,
              n_evals, stats["t_total_s"])
-    if not status.ok:
-        if options.on_failure == "raise":
-            raise SolverFailure(f"rccd: {message}")
-        warnings.warn(f"rccd: {message}", RuntimeWarning, stacklevel=3)
-    return result
+    return finish(result, options.on_failure, "rccd")
 
 
 register_method("rccd", run, RCCDOptions)

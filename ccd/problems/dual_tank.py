@@ -31,7 +31,7 @@ C_P = 4.18  # kJ/(kg K), water (paper: "we use water as the working fluid")
 
 def dynamics(x, u, d, p):
     """Right-hand side of Eq. 1 (pure; numbers or CasADi SX/MX)."""
-    M_f, M_r, T_h, T_c, T_r = x[0], x[1], x[2], x[3], x[4]
+    M_r, T_h, T_c, T_r = x[1], x[2], x[3], x[4]  # M_f (x[0]) enters no equation
     m_f, m_r = u[0], u[1]
     Q_h, T_s, m_e = d[0], d[1], d[2]
     C_c, C_h, T_f, R_s = p[0], p[1], p[2], p[3]

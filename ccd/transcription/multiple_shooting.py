@@ -72,8 +72,7 @@ class MultipleShooting:
     def __init__(self, problem: Problem, F: ca.Function, profile: np.ndarray,
                  ipopt_options: dict | None = None, threads: int | None = None) -> None:
         self.problem = problem
-        n, nx, nu, nd, npar = (problem.n_steps, problem.n_x, problem.n_u, problem.n_d,
-                               problem.n_p)
+        n, nx, nu, npar = problem.n_steps, problem.n_x, problem.n_u, problem.n_p
         x_lb, x_ub = problem.lb("states"), problem.ub("states")
         u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
         p_lb, p_ub = problem.lb("params"), problem.ub("params")
@@ -88,7 +87,6 @@ class MultipleShooting:
         Ps = opti.variable(npar)
         X = ca.diag(self._sx) @ Xs
         U = ca.diag(self._su) @ Us
-        U0 = self._su * U0s
         P = self._sp * Ps
         D = np.asarray(profile, float).T
 
@@ -127,7 +125,7 @@ class MultipleShooting:
         self._profile = D
 
     def default_guess(self) -> dict[str, np.ndarray]:
-        """A guess from the problem's bounds alone: midpoints, held constant in time."""
+        """Guess from the problem's bounds alone: midpoints, held constant in time."""
         pr = self.problem
         x0 = _midpoint(pr.x0_lb, pr.x0_ub)
         u = _midpoint(pr.lb("inputs"), pr.ub("inputs"))
