@@ -29,11 +29,15 @@ PAPER_TABLE1 = {
              "T_h": 48.0, "T_c": 7.5, "T_r": 7.5, "J": 2.84},
 }
 
-# The certified run starts from the paper-faithful design with a finer initial frame, and makes
+# The certified run starts from the paper-faithful design with a finer initial frame. It makes
 # the reservoir flow m_f an expensive feedback actuator (LQR weight x100): reservoir fluid is
-# consumed, so feedback on m_f drains the reservoir by amounts the mission tube must budget;
-# m_r returns its fluid to the loop (docs/scenario.md, measured: J 2.98 -> 2.84 kg).
-CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "frame": 0.01, "max_evals": 800}
+# consumed, so feedback on m_f drains the reservoir by amounts the mission tube must budget,
+# while m_r returns its fluid to the loop. It also weights T_c and T_r 25x their Bryson
+# weight (an acceptable deviation of 8.5 K instead of their 42.5 K range): their tubes set the
+# linearisation error of the bilinear terms, which the linear tube does not cover
+# (docs/scenario.md and docs/robust-mpc.md give the measured trade-off).
+CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "lqr_q": {"T_c": 25.0, "T_r": 25.0},
+             "frame": 0.01, "max_evals": 800}
 DESIGNS = (("olccd", "OL CCD", {}),
            ("rccd", "rCCD (paper)", {"tube": "horizon"}),
            ("rccd_certified", "rCCD certified", CERTIFIED))

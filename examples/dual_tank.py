@@ -16,6 +16,7 @@ from pathlib import Path
 
 import ccd
 from ccd.report import design_table
+from ccd.reproduce import CERTIFIED  # tube="mission" and its weights (docs/scenario.md)
 
 quick = "--quick" in sys.argv
 out = Path("results/example")
@@ -29,7 +30,7 @@ ol.save(out / "olccd.h5")
 
 # 2. robust CCD: NOMAD outside, robust MPC inside; start from the OL design
 paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon", **budget)
-certified = ccd.solve(problem, method="rccd", start=ol, tube="mission", **budget)
+certified = ccd.solve(problem, method="rccd", start=paper, **{**CERTIFIED, **budget})
 for name, r in (("rccd", paper), ("rccd_certified", certified)):
     r.save(out / f"{name}.h5")
 

@@ -1,0 +1,27 @@
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import ccd
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_new_plant_example_registers_and_solves():
+    ns = runpy.run_path(str(ROOT / "examples" / "new_plant.py"), run_name="example")
+    assert "msd" in ccd.problems.names()
+    r = ccd.solve("msd", method="olccd")
+    assert r.status is ccd.Status.SUCCESS
+    # the spring has to carry the 1 N push beyond the 0.3 N actuator: k > 1 N/m is co-designed
+    assert 1.5 < r.design["k"] < 50
+    assert np.max(np.abs(r.x[:, 0])) <= 0.05 + 1e-7
+    assert callable(ns["make"])
+
+
+def test_new_plant_example_runs_as_a_script():
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py")],
+                         capture_output=True, text=True, timeout=300, check=True)
+    assert "status: success" in out.stdout and "J*" in out.stdout
