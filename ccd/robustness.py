@@ -72,6 +72,8 @@ def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
     n_draws = D.shape[0]
     F = F or one_step_map(problem, Integrator(integrator))
     threads = os.cpu_count() or 1
+    if threads > 1 and n_draws < 64:  # small batches: threads cost more than they save
+        threads = 1
     Fm = F.map(n_draws, "thread", threads) if threads > 1 else F.map(n_draws)
     P = np.repeat(np.asarray(result.p, float).reshape(-1, 1), n_draws, axis=1)
     x = np.empty((n_draws, problem.n_steps + 1, problem.n_x))

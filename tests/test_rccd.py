@@ -102,3 +102,15 @@ def test_bad_start_and_draw_count_are_named(dual_tank, olccd_result):
         ccd.solve(dual_tank, method="rccd", start="ol")
     with pytest.raises(ccd.ProblemDefinitionError, match="n = 0"):
         ccd.robustness(olccd_result, n=0)
+
+
+def test_verify_deploys_the_schedule_under_the_vertices_of_W(dual_tank):
+    """The paper-faithful loop rides its bounds: deployed under a constant vertex of W it
+    leaves them, which verify=True reports as a graded violation."""
+    z = FEASIBLE
+    plain = Evaluator(dual_tank, RCCDOptions()).evaluate(z)
+    checked = Evaluator(dual_tank, RCCDOptions(verify=True)).evaluate(z)
+    assert plain.feasible
+    assert not checked.feasible and checked.violation > 1e-3
+    assert "vertex of W" in checked.reason
+    assert checked.objective == plain.objective

@@ -75,6 +75,11 @@ class RCCDOptions:
         rMPC options (``ccd.control.rmpc.RMPCOptions``).
     integrator, substeps
         Plant one-step map (RK4 with substeps, or cvodes).
+    verify : bool
+        After a robustly feasible design run, also deploy its schedule on the nonlinear plant
+        under the 2^n_d constant vertices of W; a state leaving its bounds there counts as
+        infeasible (graded by the violation). A check against the linearisation error that no
+        tube covers (docs/robust-mpc.md); the robustness certificate's draws stay unseen.
     frame : float
         NOMAD's initial frame size as a share of each variable's range.
     min_frame : float
@@ -103,6 +108,7 @@ class RCCDOptions:
     cost_r: Mapping[str, float] | None = None
     integrator: Literal["rk4", "cvodes"] = "rk4"
     substeps: int = 20
+    verify: bool = False
     frame: float = 0.05
     min_frame: float = 1e-4
     progress: bool = False
@@ -188,6 +194,15 @@ class Evaluator:
         self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
         self.x_range = self.controller.x_range
         self.bounds = decision_bounds(problem)
+        self._vertices = None
+        if options.verify:
+            import itertools
+            corners = np.array(list(itertools.product(*zip(problem.w_lb, problem.w_ub,
+                                                           strict=True))))
+            lo = np.array([s.lb for s in problem.disturbances])
+            hi = np.array([s.ub for s in problem.disturbances])
+            self._vertices = np.clip(self.D[None] + corners[:, None, :], lo, hi)
+            self._F = F
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Z -> (p, x0, u0)."""
@@ -205,7 +220,8 @@ class Evaluator:
         n = pr.n_steps
         x, u_prev = x0.copy(), u0.copy()
         state = mpc.initial_state(x0, u0, p)
-        if record:
+        verify = self._vertices is not None and not record
+        if record or verify:
             X = np.empty((n + 1, pr.n_x))
             X[0] = x0
             U = np.empty((n, pr.n_u))
@@ -225,13 +241,31 @@ class Evaluator:
                 return Evaluation(obj, dobj, (n - k) / n + float(excess), k,
                                   f"step {k}: nonlinear x_{k + 1} leaves the bounds of "
                                   f"{pr.states[worst].name} by {excess:.3g} of its range")
-            if record:
+            if record or verify:
                 X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
                                                               out.x_e, out.u_e)
             x, u_prev = x_next, out.u
+        if verify:
+            return self._verify(p, x0, U, Schedule(c=c, K=K, x_e=x_e, u_e=u_e), obj, dobj)
         if record:
             return Evaluation(obj, dobj, 0.0, n, "", X, U, Schedule(c=c, K=K, x_e=x_e, u_e=u_e))
         return Evaluation(obj, dobj, 0.0, n, "")
+
+    def _verify(self, p, x0, U, schedule, obj, dobj) -> Evaluation:
+        """Deploy the schedule on the nonlinear plant under the vertices of W."""
+        from types import SimpleNamespace
+
+        from ccd.robustness import rollout_many
+        design = SimpleNamespace(p=p, x0=x0, u=U, schedule=schedule)
+        xs, _ = rollout_many(self.problem, design, self._vertices, F=self._F)
+        excess = np.maximum(self.x_lb - xs[:, 1:], xs[:, 1:] - self.x_ub) / self.x_range
+        worst = float(np.max(excess))
+        if not np.isfinite(worst) or worst > 0:
+            worst = worst if np.isfinite(worst) else 1.0
+            return Evaluation(obj, dobj, worst, self.problem.n_steps,
+                              f"deployed under a vertex of W, a state leaves its bounds by "
+                              f"{worst:.3g} of its range")
+        return Evaluation(obj, dobj, 0.0, self.problem.n_steps, "")
 
 
 def decision_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
