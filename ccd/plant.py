@@ -199,10 +199,11 @@ class Packed:
     Every numpy <-> CasADi conversion costs tens of microseconds whatever its size, so the hot
     path (one call per mission step per function) packs all inputs into one vector and reads
     all outputs from one vector. ``Packed(fn)(a, b, ...)`` returns the outputs as numpy arrays
-    of fn's shapes (column-major, like CasADi).
+    of fn's shapes (column-major, like CasADi). ``compile=True`` compiles the flat function to C
+    (``ccd.compile``).
     """
 
-    def __init__(self, fn: ca.Function) -> None:
+    def __init__(self, fn: ca.Function, compile: bool = False) -> None:
         sym = ca.SX if fn.is_a("SXFunction") else ca.MX
         self.in_shapes = [fn.size_in(i) for i in range(fn.n_in())]
         self.out_shapes = [fn.size_out(i) for i in range(fn.n_out())]
@@ -216,6 +217,9 @@ class Packed:
         outs = [outs] if not isinstance(outs, list | tuple) else outs
         flat = ca.vertcat(*(ca.vec(ca.densify(o)) for o in outs))
         self.fn = ca.Function(f"{fn.name()}_packed", [z], [flat])
+        if compile:
+            from ccd.compile import compiled
+            self.fn = compiled(self.fn)
         self._splits = np.cumsum([r * c for r, c in self.out_shapes])[:-1]
         self.source = fn
 

@@ -84,6 +84,9 @@ class RMPCOptions:
         at the design run and D the tube's half-widths (an estimate: exact for quadratic maps).
         Off by default: on the dual tank the box accumulates in the slow cooler mode and the
         robust problem becomes infeasible within 30 steps (docs/robust-mpc.md).
+    compile : bool
+        Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``); the
+        first build of a new function takes a few seconds.
     """
 
     horizon: int = 10
@@ -95,6 +98,7 @@ class RMPCOptions:
     cost_r: Mapping[str, float] | None = None
     check_tol: float = 1e-8
     curvature: bool = False
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -174,8 +178,8 @@ class RobustMPC:
         self.problem = problem
         self.options = options or RMPCOptions()
         self.F = F if F is not None else one_step_map(problem)
-        self.lin = Packed(linearization(problem, self.F))
-        self.F_step = Packed(self.F)
+        self.lin = Packed(linearization(problem, self.F), compile=self.options.compile)
+        self.F_step = Packed(self.F, compile=self.options.compile)
         self._hess = None
         if self.options.tube == "mission" and self.options.curvature:
             self._hess = Packed(_hessians(problem, self.F))
@@ -398,6 +402,9 @@ class RobustMPC:
         # an MX node. error_on_fail False: an infeasible QP is a result (h_k = 1), read from
         # the function's stats.
         rows_fn = ca.Function("rmpc_rows", inputs, [A, lba, uba, lba - uba]).expand()
+        if self.options.compile:
+            from ccd.compile import compiled
+            rows_fn = compiled(rows_fn)
         # One flat input and one flat output (each numpy <-> CasADi crossing costs tens of
         # microseconds); built directly rather than through Packed so that stats() of this
         # function report the embedded QP's success and status.

@@ -75,6 +75,9 @@ class RCCDOptions:
         rMPC options (``ccd.control.rmpc.RMPCOptions``).
     integrator, substeps
         Plant one-step map (RK4 with substeps, or cvodes).
+    compile : bool
+        Compile the inner loop's CasADi functions to C, cached on disk (``ccd.compile``;
+        ignored without a C compiler or with ``CCD_COMPILE=0``).
     verify : bool
         After a robustly feasible design run, also deploy its schedule on the nonlinear plant
         under the 2^n_d constant vertices of W; a state leaving its bounds there counts as
@@ -109,6 +112,7 @@ class RCCDOptions:
     integrator: Literal["rk4", "cvodes"] = "rk4"
     substeps: int = 20
     verify: bool = False
+    compile: bool = True
     frame: float = 0.05
     min_frame: float = 1e-4
     progress: bool = False
@@ -147,8 +151,8 @@ class RCCDOptions:
     def rmpc_options(self) -> RMPCOptions:
         """Return the inner controller's options."""
         return RMPCOptions(horizon=self.horizon, solver=self.solver, tube=self.tube,
-                           curvature=self.curvature, bryson=self.bryson, lqr_q=self.lqr_q,
-                           lqr_r=self.lqr_r,
+                           curvature=self.curvature, compile=self.compile,
+                           bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
                            cost_r=self.cost_r)
 
 

@@ -1,0 +1,78 @@
+"""Compiled CasADi functions, cached on disk.
+
+CasADi's SX virtual machine spends about 15 ns per instruction; the inner loop's linearisation
+(21k instructions) and robust-QP rows (32k) run every mission step. Generated C code, compiled
+once and loaded with ``casadi.external``, runs them several times faster
+(bench/run.py: ``rmpc_step_qp_s`` with and without). The shared library is cached under
+``$CCD_CACHE`` (default ``~/.cache/ccd``) by a hash of the function's serialisation, written
+under a temporary name and renamed, so parallel workers and later runs reuse it. Without a C
+compiler, or with ``CCD_COMPILE=0``, the function is returned as it is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+log = logging.getLogger("ccd")
+
+__all__ = ["compiled", "compiler_available"]
+
+
+def compiler_available() -> str | None:
+    """Path of the C compiler used (``$CC``, cc or gcc), or None."""
+    if os.environ.get("CCD_COMPILE", "1") == "0":
+        return None
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("CCD_CACHE", Path.home() / ".cache" / "ccd"))
+
+
+def compiled(fn: ca.Function) -> ca.Function:
+    """Return ``fn`` compiled to C and loaded from the cache (``fn`` itself if not possible).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX function (or one CasADi can generate code for).
+
+    Returns
+    -------
+    casadi.Function
+        Same inputs and outputs as ``fn``.
+    """
+    cc = compiler_available()
+    if cc is None:
+        return fn
+    key = hashlib.sha256(fn.serialize().encode()).hexdigest()[:20]
+    name = f"{fn.name()}_{key}"
+    cache = _cache_dir()
+    so = cache / f"{name}.so"
+    try:
+        if not so.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                cg = ca.CodeGenerator(f"{name}.c")
+                cg.add(fn)
+                cg.generate(tmp + os.sep)
+                out = Path(tmp) / f"{name}.so"
+                subprocess.run([cc, "-O1", "-shared", "-fPIC", str(Path(tmp) / f"{name}.c"),
+                                "-o", str(out)], check=True, capture_output=True, timeout=600)
+                os.replace(out, so)
+            log.info("compiled %s to %s", fn.name(), so)
+        return ca.external(fn.name(), str(so))
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        log.warning("could not compile %s (%s); using CasADi's virtual machine", fn.name(), exc)
+        return fn
