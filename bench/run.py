@@ -86,15 +86,15 @@ def rmpc(out: dict) -> None:
     p = FEASIBLE[:4]
     steps = [(k, run.x[k], run.u[k - 1] if k else FEASIBLE[-2:], ev._previews[k])
              for k in range(0, 100, 5)]
-    for solver in ("qpoases", "ipopt"):
-        mpc = RobustMPC(problem, RMPCOptions(solver=solver))
+    for label, solver, comp in (("qp", "qpoases", True), ("qp_vm", "qpoases", False),
+                                ("nlp", "ipopt", False)):
+        mpc = RobustMPC(problem, RMPCOptions(solver=solver, compile=comp))
         state = mpc.initial_state(None, None, p)
 
         def run_steps(mpc=mpc, state=state):
             for k, x, u, prev in steps:
                 mpc.step(k, x, u, prev, p, state)
-        out[f"rmpc_step_{'qp' if solver == 'qpoases' else 'nlp'}_s"] = (
-            median_time(run_steps, 5) / len(steps))
+        out[f"rmpc_step_{label}_s"] = median_time(run_steps, 5) / len(steps)
     out["rmpc_step_nlp_over_qp"] = out["rmpc_step_nlp_s"] / out["rmpc_step_qp_s"]
     out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
     # horizon against mission tube on one design feasible for both (a whole mission each)
