@@ -58,9 +58,9 @@ def compiled(fn: ca.Function) -> ca.Function:
         return fn
     key = hashlib.sha256(fn.serialize().encode()).hexdigest()[:20]
     name = f"{fn.name()}_{key}"
-    cache = _cache_dir()
-    so = cache / f"{name}.so"
     try:
+        cache = _cache_dir()
+        so = cache / f"{name}.so"
         if not so.exists():
             cache.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=cache) as tmp:

@@ -74,3 +74,22 @@ def test_unknown_integrator_is_named():
         Integrator("cvode")
     with pytest.raises(ccd.ProblemDefinitionError, match="substeps"):
         Integrator("rk4", 0)
+
+
+def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
+    from ccd.compile import compiled
+    x = np.array([0.3, 0.1, 47.0, 35.0, 30.0])
+    args = (x, np.array([0.003, 0.15]), PROBLEM.d_nominal[0], np.array([5.0, 5.0, 25.0, 4.5]))
+    monkeypatch.setenv("CCD_CACHE", str(tmp_path / "cache"))
+    from ccd.compile import compiler_available
+    fast = compiled(maps["F"])
+    if compiler_available():
+        assert fast is not maps["F"] and list((tmp_path / "cache").glob("*.so"))
+    assert np.array_equal(np.array(fast(*args)), np.array(maps["F"](*args)))
+    monkeypatch.setenv("CCD_COMPILE", "0")
+    assert compiled(maps["F"]) is maps["F"]
+    monkeypatch.setenv("CCD_COMPILE", "1")
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    monkeypatch.setenv("CCD_CACHE", str(tmp_path / "other"))
+    monkeypatch.setattr("shutil.which", lambda name: "/nonexistent/cc")
+    assert compiled(maps["F"]) is maps["F"]  # a broken compiler: the VM function, a warning
