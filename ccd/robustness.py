@@ -55,14 +55,24 @@ def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
     return w, kind
 
 
+def batch_map(F, n_draws: int):
+    """Map the one-step map over n_draws columns (threads for large batches)."""
+    threads = os.cpu_count() or 1
+    if threads > 1 and n_draws >= 64:  # small batches: threads cost more than they save
+        return F.map(n_draws, "thread", threads)
+    return F.map(n_draws)
+
+
 def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
-                 integrator: str = "rk4") -> tuple[np.ndarray, np.ndarray]:
+                 integrator: str = "rk4", Fm=None) -> tuple[np.ndarray, np.ndarray]:
     """Deploy a design under many profiles at once.
 
     Parameters
     ----------
     D : ndarray (n_draws, n_steps, n_d)
         Disturbance profiles.
+    Fm : casadi.Function, optional
+        A prebuilt ``batch_map(F, n_draws)`` (callers that roll out repeatedly).
 
     Returns
     -------
@@ -70,11 +80,8 @@ def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
     u : ndarray (n_draws, n_steps, n_u)
     """
     n_draws = D.shape[0]
-    F = F or one_step_map(problem, Integrator(integrator))
-    threads = os.cpu_count() or 1
-    if threads > 1 and n_draws < 64:  # small batches: threads cost more than they save
-        threads = 1
-    Fm = F.map(n_draws, "thread", threads) if threads > 1 else F.map(n_draws)
+    if Fm is None:
+        Fm = batch_map(F or one_step_map(problem, Integrator(integrator)), n_draws)
     P = np.repeat(np.asarray(result.p, float).reshape(-1, 1), n_draws, axis=1)
     x = np.empty((n_draws, problem.n_steps + 1, problem.n_x))
     u = np.empty((n_draws, problem.n_steps, problem.n_u))

@@ -206,7 +206,8 @@ class Evaluator:
             lo = np.array([s.lb for s in problem.disturbances])
             hi = np.array([s.ub for s in problem.disturbances])
             self._vertices = np.clip(self.D[None] + corners[:, None, :], lo, hi)
-            self._F = F
+            from ccd.robustness import batch_map
+            self._F_vertices = batch_map(F, len(corners))
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Z -> (p, x0, u0)."""
@@ -261,7 +262,7 @@ class Evaluator:
 
         from ccd.robustness import rollout_many
         design = SimpleNamespace(p=p, x0=x0, u=U, schedule=schedule)
-        xs, _ = rollout_many(self.problem, design, self._vertices, F=self._F)
+        xs, _ = rollout_many(self.problem, design, self._vertices, Fm=self._F_vertices)
         excess = np.maximum(self.x_lb - xs[:, 1:], xs[:, 1:] - self.x_ub) / self.x_range
         worst = float(np.max(excess))
         if not np.isfinite(worst) or worst > 0:
