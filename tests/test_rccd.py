@@ -114,3 +114,22 @@ def test_verify_deploys_the_schedule_under_the_vertices_of_W(dual_tank):
     assert not checked.feasible and checked.violation > 1e-3
     assert "vertex of W" in checked.reason
     assert checked.objective == plain.objective
+
+
+def test_ctrl_c_from_nomad_keeps_the_best_design(dual_tank):
+    """NOMAD catches SIGINT itself and stops with "Ctrl-C" in its stop reason: the result is
+    the best feasible design so far, with status interrupted."""
+    import time
+
+    from ccd.methods.rccd import _finish, _Search
+    options = RCCDOptions(workers=1)
+    ev = Evaluator(dual_tank, options)
+    search = _Search(ev, options, None, binary=False)
+    f = ev.evaluate(FEASIBLE).design_objective
+    search.history.append((FEASIBLE, f, 0.0, dual_tank.n_steps, ""))
+    search.best = (FEASIBLE, f)
+    out = {"run_flag": -5, "stop_reason": "Ctrl-C (Base) No more points to evaluate"}
+    r = _finish(dual_tank, options, ev, out, search, time.perf_counter(), {}, None)
+    assert r.status is ccd.Status.INTERRUPTED and r.status.ok
+    assert np.array_equal(np.concatenate([r.p, r.x0, r.u0]), FEASIBLE)
+    assert r.schedule is not None
