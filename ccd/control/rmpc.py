@@ -434,9 +434,7 @@ class RobustMPC:
         vals = self.parameters(lin, K, preview, x_e, u_e, d_e)
         args = [vals[k] for k in self._param_names]
         if state.G is not None and state.G.shape[1]:
-            Ze, Zu = self._tube_fn(*args)
-            t_margin = np.sum(np.abs(Ze @ state.G + Zu @ state.G_u), axis=1)
-            t_shift = Ze @ state.center + Zu @ state.center_u
+            t_margin, t_shift = _tube_terms(*self._tube_fn(*args), state)
         z = np.concatenate([np.asarray(a, float).reshape(-1, order="F") for a in
                             (*args, [n_active], t_margin, t_shift)]).tolist()
         if self._banner_shown:
@@ -465,8 +463,7 @@ class RobustMPC:
         Zc, z0, Zw, Ze, Zu = self.row_maps(lin, K, preview, x_e, u_e, d_e)
         t_margin = t_shift = 0.0
         if state.G is not None and state.G.shape[1]:
-            t_margin = np.sum(np.abs(Ze @ state.G + Zu @ state.G_u), axis=1)
-            t_shift = Ze @ state.center + Zu @ state.center_u
+            t_margin, t_shift = _tube_terms(Ze, Zu, state)
         lo, hi = self.tightened_bounds(z0, Zw, n_active, t_margin, t_shift)
         if np.max(lo - hi) > self.options.check_tol:
             return self._empty_band(lo - hi)
@@ -494,6 +491,14 @@ class RobustMPC:
                  if slack[i] > self.options.check_tol]
         return "rows in conflict (range units): " + ", ".join(parts)
 
+    def inactive_rows(self, n_active: int) -> np.ndarray:
+        """Mask of the rows past the mission's end (shrinking horizon).
+
+        States after horizon step n_active; inputs, rates and path rows after n_active - 1.
+        """
+        rows = self.rows
+        return rows.step > np.where(rows.kind == 0, n_active, n_active - 1)
+
     def tightened_bounds(self, z0, Zw, n_active, t_margin=0.0, t_shift=0.0):
         """Scaled tightened bounds (numpy) from the row maps; for checks and tests."""
         rows = self.rows
@@ -501,7 +506,7 @@ class RobustMPC:
         shift = z0 + Zw @ np.tile(self.w_c, self.N) + t_shift
         lo = (rows.lb - shift + margin) / rows.scale
         hi = (rows.ub - shift - margin) / rows.scale
-        inactive = rows.step > np.where(rows.kind == 0, n_active, n_active - 1)
+        inactive = self.inactive_rows(n_active)
         lo[inactive] = -np.inf
         hi[inactive] = np.inf
         return lo, hi
@@ -551,13 +556,24 @@ def _quiet_stdout():
         os.close(saved)
 
 
-def symbolic_parameters(problem: Problem, horizon: int) -> dict[str, ca.MX]:
-    """MX symbols of one step's data: linear model, gain, preview, point, path model."""
+def _tube_terms(Ze, Zu, state: RMPCState) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's margin ||Ze G + Zu G_u||_1 and shift for the mission tube's zonotope."""
+    margin = np.sum(np.abs(Ze @ state.G + Zu @ state.G_u), axis=1)
+    return margin, Ze @ state.center + Zu @ state.center_u
+
+
+def symbolic_parameters(problem: Problem, horizon: int, make=None) -> dict[str, ca.MX]:
+    """Symbols of one step's data: linear model, gain, preview, point, path model.
+
+    ``make(name, rows, cols)`` creates each symbol (default ``ca.MX.sym``; the NLP reference
+    passes Opti parameters).
+    """
     n, m, nd, nh = problem.n_x, problem.n_u, problem.n_d, max(problem.n_path, 1)
     shapes = {"A": (n, n), "B": (n, m), "E": (n, nd), "g": (n, 1), "K": (m, n),
               "dd": (nd, horizon), "x_e": (n, 1), "u_e": (m, 1), "u_prev": (m, 1),
               "h": (nh, 1), "Hx": (nh, n), "Hu": (nh, m), "Hd": (nh, nd)}
-    return {key: ca.MX.sym(key, *shape) for key, shape in shapes.items()}
+    make = make or ca.MX.sym
+    return {key: make(key, *shape) for key, shape in shapes.items()}
 
 
 def symbolic_rows(mpc: RobustMPC, C, W, e, e_u, par) -> ca.MX:

@@ -24,7 +24,7 @@ class RobustMPCNLP:
     """Opti formulation of Eq. 5 with parameters, built once per controller."""
 
     def __init__(self, mpc) -> None:
-        from ccd.control.rmpc import symbolic_rows
+        from ccd.control.rmpc import symbolic_parameters, symbolic_rows
         if mpc.options.tube != "horizon":
             raise ProblemDefinitionError(
                 "solver='ipopt' (the NLP reference) supports tube='horizon' only; "
@@ -33,11 +33,8 @@ class RobustMPCNLP:
         pr, N = mpc.problem, mpc.N
         opti = ca.Opti()
         C = opti.variable(pr.n_u, N)
-        n, m, nd, nh = pr.n_x, pr.n_u, pr.n_d, max(pr.n_path, 1)
-        shapes = {"A": (n, n), "B": (n, m), "E": (n, nd), "g": (n, 1), "K": (m, n),
-                  "dd": (nd, N), "x_e": (n, 1), "u_e": (m, 1), "u_prev": (m, 1),
-                  "h": (nh, 1), "Hx": (nh, n), "Hu": (nh, m), "Hd": (nh, nd)}
-        par = {k: opti.parameter(*shape) for k, shape in shapes.items()}
+        n, m, nd = pr.n_x, pr.n_u, pr.n_d
+        par = symbolic_parameters(pr, N, make=lambda name, r, c: opti.parameter(r, c))
         lb = opti.parameter(mpc.rows.lb.size)
         ub = opti.parameter(mpc.rows.lb.size)
         W = ca.MX.sym("W", nd, N)
@@ -62,7 +59,7 @@ class RobustMPCNLP:
         rows = mpc.rows
         for key, value in values.items():  # (placeholders included when there is no path)
             opti.set_value(self.par[key], np.asarray(value, float).reshape(self.par[key].shape))
-        inactive = rows.step > np.where(rows.kind == 0, n_active, n_active - 1)
+        inactive = mpc.inactive_rows(n_active)
         opti.set_value(self.lb, np.where(inactive | ~np.isfinite(rows.lb), -BIG, rows.lb)
                        / rows.scale)
         opti.set_value(self.ub, np.where(inactive | ~np.isfinite(rows.ub), BIG, rows.ub)

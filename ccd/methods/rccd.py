@@ -197,7 +197,6 @@ class Evaluator:
         self._previews = self.D[idx]  # (n_steps, N_p, n_d), held at the last sample
         self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
         self.x_range = self.controller.x_range
-        self.bounds = decision_bounds(problem)
         self._vertices = None
         if options.verify:
             import itertools
@@ -479,7 +478,7 @@ def _finish(problem, options, evaluator, out, search, t0, stats, bar) -> Result:
             status, message = Status.BUDGET, f"NOMAD: {reason}"
     else:
         z = (search.best_infeasible[0] if search.best_infeasible is not None
-             else np.concatenate([problem.lb("params"), problem.x0_lb, problem.lb("inputs")]))
+             else decision_bounds(problem)[0])
         why = search.best_infeasible[3] if search.best_infeasible else "no evaluation"
         status = Status.INTERRUPTED if search.interrupted else Status.INFEASIBLE
         message = f"no robustly feasible design found; closest: {why}"
