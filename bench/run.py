@@ -140,6 +140,26 @@ def rccd(out: dict) -> None:
             "seconds_to_within_1pct_of_olccd": None if hit is None else hit[1]}
 
 
+@section
+def certified(out: dict) -> None:
+    """The reproduction's certified rCCD (search + back-off calibration) and its checks."""
+    from ccd.reproduce import CERTIFIED
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon")
+    t0 = time.perf_counter()
+    r = ccd.solve(problem, method="rccd", start=paper, **CERTIFIED)
+    out["certified_solve_s"] = time.perf_counter() - t0
+    out["certified_objective_kg"] = r.objective
+    out["certified_gap_over_olccd"] = r.objective / ol.objective - 1
+    out["certified_gap_over_paper_rccd"] = r.objective / paper.objective - 1
+    out["certified_evaluations_total"] = r.stats.get("evaluations_total")
+    out["certified_backoff_rounds"] = len(r.stats.get("calibration", [None])) - 1
+    out["adversarial_check_s"] = median_time(lambda: ccd.adversarial(r), 3)
+    out["robustness_1000_draws_s"] = median_time(lambda: ccd.robustness(r, n=1000), 3)
+    out["certified_draws_violating"] = ccd.robustness(r, n=1000, seed=0).summary()["violating"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", action="append", choices=sorted(SECTIONS))

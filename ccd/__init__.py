@@ -25,12 +25,12 @@ from ccd.errors import (
 from ccd.methods import method_names, solve
 from ccd.problem import Problem, Signal
 from ccd.result import Result, Schedule, Status, load
-from ccd.robustness import robustness
+from ccd.robustness import adversarial, robustness
 from ccd.simulate import simulate
 
 __all__ = [
-    "__version__", "solve", "load", "simulate", "robustness", "method_names", "problems",
-    "Problem", "Signal", "Result",
+    "__version__", "solve", "load", "simulate", "robustness", "adversarial", "method_names",
+    "problems", "Problem", "Signal", "Result",
     "Schedule", "Status", "CCDError", "ProblemDefinitionError", "UnknownNameError",
     "SolverFailure", "NotStabilizableError",
 ]

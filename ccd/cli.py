@@ -4,6 +4,7 @@
     ccd solve PROBLEM --method olccd --out FILE   co-design and save (prints Table 1 layout)
     ccd show FILE                                 print a saved design
     ccd simulate FILE --profile NAME              deploy a design, print its constraint report
+    ccd certify FILE [--draws N]                  robustness draws and the adversarial check
     ccd reproduce --out DIR                       the paper's reproduction (make run)
 
 Errors print one line and exit with status 2 (1 for a failed solve); ``--debug`` shows the
@@ -87,6 +88,24 @@ def _cmd_simulate(args) -> int:
     return 0 if sim.report.ok else 1
 
 
+def _cmd_certify(args) -> int:
+    import ccd
+    result = ccd.load(args.file)
+    rob = ccd.robustness(result, n=args.draws, seed=args.seed)
+    adv = ccd.adversarial(result)
+    print(f"robustness: {int(round(rob.share_violating * rob.n))}/{rob.n} draws (seed "
+          f"{rob.seed}) leave a state bound by more than {rob.threshold:g} of its range; "
+          f"worst {rob.worst:+.3g}" + (f", most often {rob.most_failing}" if rob.most_failing
+                                       else ""))
+    print(f"adversarial: {adv.n_sequences} worst-case load sequences of the linear tube; "
+          f"worst {adv.worst:+.3g} of a range on the nonlinear plant, {adv.linear_worst:+.3g} "
+          "on the linearised loop")
+    for key, value in adv.excess.items():
+        print(f"  {key}: out by {value:.4g}")
+    ok = rob.worst <= rob.threshold and adv.worst <= 0
+    return 0 if ok else 1
+
+
 def _cmd_reproduce(args) -> int:
     from ccd.reproduce import reproduce
     summary = reproduce(Path(args.out), n_draws=args.draws, workers=args.workers,
@@ -130,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="nominal", help="disturbance profile name")
     p.add_argument("--integrator", default="cvodes", choices=("cvodes", "rk4"))
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("certify", help="robustness draws and adversarial check of a design")
+    p.add_argument("file")
+    p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    p.set_defaults(func=_cmd_certify)
 
     p = sub.add_parser("reproduce", help="reproduce the paper: Table 1, case studies, figures")
     p.add_argument("--out", default="results")

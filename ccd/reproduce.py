@@ -32,12 +32,12 @@ PAPER_TABLE1 = {
 # The certified run starts from the paper-faithful design with a finer initial frame. It makes
 # the reservoir flow m_f an expensive feedback actuator (LQR weight x100): reservoir fluid is
 # consumed, so feedback on m_f drains the reservoir by amounts the mission tube must budget,
-# while m_r returns its fluid to the loop. It also weights T_c and T_r 25x their Bryson
-# weight (an acceptable deviation of 8.5 K instead of their 42.5 K range): their tubes set the
-# linearisation error of the bilinear terms, which the linear tube does not cover
-# (docs/scenario.md and docs/robust-mpc.md give the measured trade-off).
-CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "lqr_q": {"T_c": 25.0, "T_r": 25.0},
-             "frame": 0.01, "max_evals": 800}
+# while m_r returns its fluid to the loop. The mission tube covers the linearised deployed loop;
+# the back-off calibration (up to 3 rounds of 300 evaluations, rCCD's default with
+# tube="mission") then sizes the room left for the nonlinear plant's linearisation error from
+# the adversarial check (docs/scenario.md and docs/robust-mpc.md give the measured trade-off).
+CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "frame": 0.01, "max_evals": 800,
+             "calibrate": 3, "calibrate_evals": 300}
 DESIGNS = (("olccd", "OL CCD", {}),
            ("rccd", "rCCD (paper)", {"tube": "horizon"}),
            ("rccd_certified", "rCCD certified", CERTIFIED))
@@ -91,7 +91,8 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     problem = ccd.problems.get("dual_tank")
     summary: dict = {"problem": "dual_tank", "timings_s": {}, "designs": {},
-                     "case_study_1": {}, "case_study_2": {}, "robustness": {}}
+                     "case_study_1": {}, "case_study_2": {}, "robustness": {},
+                     "adversarial": {}}
     stages = tqdm(total=7, desc="reproduce", unit="stage", disable=not progress)
     results: dict = {}
 
@@ -129,6 +130,7 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                 opts["workers"] = workers
             if max_evals:
                 opts["max_evals"] = max_evals
+                opts.pop("calibrate_evals", None)  # rCCD's default: half the budget
             results[key] = ccd.solve(problem, method="rccd", **opts)
             results[key].save(out / f"{key}.h5")
             summary["timings_s"][key] = time.perf_counter() - t0
@@ -142,6 +144,12 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                 "gap_over_olccd": r.objective / results["olccd"].objective - 1,
                 "design": r.design, "initial_state": r.initial_state,
                 "evaluations": r.stats.get("evaluations")}
+            if "calibration" in r.stats:
+                cal = r.stats["calibration"]
+                summary["designs"][key]["calibration"] = {
+                    "passed": r.stats["calibration_passed"], "rounds": len(cal) - 1,
+                    "backoff": cal[-1]["backoff"],
+                    "evaluations_total": r.stats["evaluations_total"]}
         _write_text(out / "table1.md", table1_markdown(results))
         write_summary()
 
@@ -177,6 +185,8 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                                   strict=True):
             summary["robustness"][k] = rep.summary()
         robustness_figure(out / "robustness.png", reports)
+        summary["adversarial"] = {k: ccd.adversarial(results[k], problem=problem).summary()
+                                  for k, _, _ in DESIGNS if k in feasible}
         summary["timings_s"]["robustness"] = time.perf_counter() - t0
         stages.update(2)
     except KeyboardInterrupt:

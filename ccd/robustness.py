@@ -21,7 +21,8 @@ from ccd.problem import Problem
 from ccd.result import Result
 from ccd.simulate import problem_of
 
-__all__ = ["robustness", "RobustnessReport", "draw_uncertainty", "rollout_many"]
+__all__ = ["robustness", "RobustnessReport", "draw_uncertainty", "rollout_many", "adversarial",
+           "AdversarialReport", "tube_generators"]
 
 
 def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
@@ -190,3 +191,106 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
                             share_violating=float(np.mean(per_draw > threshold)),
                             worst=float(np.max(per_draw)), worst_per_draw=per_draw,
                             failures=failures, most_failing=most)
+
+
+@dataclass(frozen=True)
+class AdversarialReport:
+    """Outcome of :func:`adversarial` for one design.
+
+    Attributes
+    ----------
+    n_sequences : int
+        Disturbance sequences replayed (two per bounded state and mission step).
+    worst : float
+        Largest state violation on the nonlinear plant, as a share of the bound's range
+        (<= 0: every sequence stays inside the bounds).
+    linear_worst : float
+        The same for the linearised deployed loop (the tube's own prediction of those
+        sequences' extremes): <= 0 for a ``tube="mission"`` design.
+    excess : dict
+        Bound name ("T_h upper", ...) -> largest violation in the state's units, for the bounds
+        that some sequence leaves on the nonlinear plant.
+    """
+
+    n_sequences: int
+    worst: float
+    linear_worst: float
+    excess: dict
+
+    def summary(self) -> dict:
+        """JSON-ready summary."""
+        return {"n_sequences": self.n_sequences, "worst": self.worst,
+                "linear_worst": self.linear_worst, "excess": dict(self.excess)}
+
+
+def tube_generators(problem: Problem, result: Result, F=None) -> list[np.ndarray]:
+    """Deviation generators of the deployed linearised loop along the design run.
+
+    ``G[k]`` (n_x, k n_d): e_k = sum_j G[k][:, j n_d:(j+1) n_d] (w_j - w_c) / r, i.e. the
+    deviation of x_k caused by a unit-scaled load w_j (j < k) through Phi_j = A_j + B_j K_j at
+    the schedule's linearisation points (K = 0 and the stored inputs for an OL design).
+    """
+    from ccd.plant import Packed, linearization, linearize
+    lin_fn = Packed(linearization(problem, F or one_step_map(problem)))
+    r_w = 0.5 * (problem.w_ub - problem.w_lb)
+    s = result.schedule
+    G = np.zeros((problem.n_x, 0))
+    out = [G]
+    for k in range(problem.n_steps):
+        if s is None:
+            lin = linearize(lin_fn, result.x[k], result.u[k], result.d[k], result.p)
+            Phi = lin.A
+        else:
+            lin = linearize(lin_fn, s.x_e[k], s.u_e[k], result.d[k], result.p)
+            Phi = lin.A + lin.B @ s.K[k]
+        G = np.hstack([Phi @ G, lin.E * r_w[None, :]])
+        out.append(G)
+    return out
+
+
+def adversarial(result: Result, problem: Problem | None = None, integrator: str = "rk4"
+                ) -> AdversarialReport:
+    """Replay the linear tube's worst-case load sequences on the nonlinear plant.
+
+    For every bounded state i, side s (upper +1, lower -1) and mission step k, the sequence
+    w_j = w_c + s r sign(G_k[i, j]) (j < k; w_c afterwards) drives the linearised deployed loop
+    to the extreme of the tube of x_k,i (the maximum of a linear function over the box is at
+    that vertex). Deployed on the nonlinear plant, those sequences show how much the
+    linearisation error adds to the tube where it matters: at its extremes. The loads are
+    computed from the design alone, so they are independent of :func:`robustness`'s draws.
+    """
+    problem = problem or problem_of(result)
+    F = one_step_map(problem, Integrator(integrator))
+    G = tube_generators(problem, result, F)
+    n, n_x, n_d = problem.n_steps, problem.n_x, problem.n_d
+    w_c = 0.5 * (problem.w_ub + problem.w_lb)
+    r_w = 0.5 * (problem.w_ub - problem.w_lb)
+    x_lb, x_ub = problem.lb("states"), problem.ub("states")
+    rng = np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
+    x_nom = np.asarray(result.x, float)
+    seqs, linear = [], -np.inf
+    for k in range(1, n + 1):
+        half = np.sum(np.abs(G[k]), axis=1)
+        for i in range(n_x):
+            for side, bound in ((1.0, x_ub[i]), (-1.0, x_lb[i])):
+                if not np.isfinite(bound):
+                    continue
+                w = np.tile(w_c, (n, 1))
+                w[:k] += side * np.sign(G[k][i]).reshape(k, n_d) * r_w
+                seqs.append(w)
+                linear = max(linear, side * (x_nom[k, i] + side * half[i] - bound) / rng[i])
+    if not seqs:
+        return AdversarialReport(0, -np.inf, -np.inf, {})
+    lo = np.array([s.lb for s in problem.disturbances])
+    hi = np.array([s.ub for s in problem.disturbances])
+    D = np.clip(np.asarray(result.d, float)[None] + np.array(seqs), lo, hi)
+    x, _ = rollout_many(problem, result, D, F=F)
+    bad = ~np.isfinite(x[:, 1:])  # a plant that blew up violates every bound it has
+    above = np.where(bad, np.inf, x[:, 1:] - x_ub)
+    below = np.where(bad, np.inf, x_lb - x[:, 1:])
+    above = np.where(np.isfinite(x_ub), above, -np.inf).max(axis=(0, 1))
+    below = np.where(np.isfinite(x_lb), below, -np.inf).max(axis=(0, 1))
+    excess = {f"{s.name} {side}": float(v) for j, s in enumerate(problem.states)
+              for side, v in (("lower", below[j]), ("upper", above[j])) if v > 0}
+    worst = float(np.max(np.maximum(above, below) / rng))
+    return AdversarialReport(len(seqs), worst, float(linear), excess)

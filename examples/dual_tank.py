@@ -23,6 +23,7 @@ out = Path("results/example")
 out.mkdir(parents=True, exist_ok=True)
 problem = ccd.problems.get("dual_tank")
 budget = {"max_evals": 150} if quick else {}
+calibration = {"calibrate_evals": 75} if quick else {}
 
 # 1. open-loop CCD: the lower bound (it knows the future exactly)
 ol = ccd.solve(problem, method="olccd")
@@ -30,7 +31,8 @@ ol.save(out / "olccd.h5")
 
 # 2. robust CCD: NOMAD outside, robust MPC inside; start from the OL design
 paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon", **budget)
-certified = ccd.solve(problem, method="rccd", start=paper, **{**CERTIFIED, **budget})
+certified = ccd.solve(problem, method="rccd", start=paper,
+                      **{**CERTIFIED, **budget, **calibration})
 for name, r in (("rccd", paper), ("rccd_certified", certified)):
     r.save(out / f"{name}.h5")
 
@@ -38,7 +40,7 @@ designs = {"OL CCD": ol, "rCCD (paper)": paper, "rCCD certified": certified}
 print(design_table(list(designs.values()), list(designs)))
 for label, r in list(designs.items())[1:]:
     print(f"{label}: {100 * (r.objective / ol.objective - 1):+.2f} % mass over OL CCD "
-          f"({r.status.value}, {r.stats['evaluations']} evaluations)")
+          f"({r.status.value}, {r.stats['evaluations']} evaluations; {r.message})")
 
 # 3. deployment: stored inputs (OL) or stored schedule u = c + K (x - x_e) + u_e (rCCD)
 for profile in ("nominal", "profile1", "profile2"):

@@ -35,3 +35,12 @@ def test_simulate_prints_the_report_and_flags_violations(tmp_path, capsys, olccd
     assert "T_h lower" in capsys.readouterr().out
     assert main(["simulate", str(path), "--profile", "profil2"]) == 2
     assert "Did you mean 'profile2'" in capsys.readouterr().err
+
+
+def test_certify_reports_draws_and_the_adversarial_check(tmp_path, capsys, olccd_result):
+    path = olccd_result.save(tmp_path / "ol.h5")
+    # the open-loop design leaves its bounds under loads inside W: exit status 1
+    assert main(["certify", str(path), "--draws", "50"]) == 1
+    out = capsys.readouterr().out
+    assert "/50 draws" in out and "1000 worst-case load sequences" in out
+    assert "T_h lower: out by" in out

@@ -95,6 +95,21 @@ def test_full_rccd_within_three_percent_of_ol(dual_tank, olccd_result):
     assert np.all(X >= lb - 1e-9 * (ub - lb)) and np.all(X <= ub + 1e-9 * (ub - lb))
 
 
+@pytest.mark.slow
+def test_full_certified_rccd_holds_every_draw_within_one_and_a_half_percent(dual_tank,
+                                                                             olccd_result):
+    """Issue (certified rCCD): n = 1000 draws on the nonlinear plant, none violating a state
+    bound by more than 1e-3 of its range; objective within 1.5 % above OL CCD (the goal)."""
+    from ccd.reproduce import CERTIFIED
+    paper = ccd.solve(dual_tank, method="rccd", start=olccd_result, tube="horizon")
+    r = ccd.solve(dual_tank, method="rccd", start=paper, **CERTIFIED)
+    assert r.status.ok and r.stats["calibration_passed"], r.message
+    assert 0 <= r.objective / olccd_result.objective - 1 <= 0.015
+    rep = ccd.robustness(r, n=1000, seed=0)
+    assert rep.share_violating == 0, rep.summary()
+    assert ccd.adversarial(r).worst <= 0
+
+
 def test_bad_start_and_draw_count_are_named(dual_tank, olccd_result):
     with pytest.raises(ccd.ProblemDefinitionError, match="start has 3 values; expected 11"):
         ccd.solve(dual_tank, method="rccd", start=[1.0, 2.0, 3.0], max_evals=2)

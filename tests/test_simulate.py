@@ -85,3 +85,8 @@ def test_reproduce_end_to_end_small(tmp_path):
         "objective_kg"]
     table = (tmp_path / "table1.md").read_text()
     assert "OL CCD (paper)" in table and "2.81" in table
+    # every design gets the adversarial check; a certified design found carries its calibration
+    assert set(on_disk["adversarial"]) == set(on_disk["robustness"])
+    cert = on_disk["designs"]["rccd_certified"]
+    if cert["status"] in ("success", "budget"):
+        assert cert["calibration"]["rounds"] >= 0 and "backoff" in cert["calibration"]

@@ -84,6 +84,11 @@ class RMPCOptions:
         at the design run and D the tube's half-widths (an estimate: exact for quadratic maps).
         Off by default: on the dual tank the box accumulates in the slow cooler mode and the
         robust problem becomes infeasible within 30 steps (docs/robust-mpc.md).
+    backoff : mapping name -> (float, float), optional
+        Extra tightening of every predicted row of a state, (lower, upper) in the state's
+        units (a single float: both sides). Room the linear tube leaves for the nonlinear
+        plant's linearisation error; ``ccd.calibrate`` sizes it from the adversarial check
+        (docs/robust-mpc.md). Default none.
     compile : bool
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``); the
         first build of a new function takes a few seconds.
@@ -98,6 +103,7 @@ class RMPCOptions:
     cost_r: Mapping[str, float] | None = None
     check_tol: float = 1e-8
     curvature: bool = False
+    backoff: Mapping[str, float | tuple[float, float]] | None = None
     compile: bool = False
 
     def __post_init__(self) -> None:
@@ -112,6 +118,24 @@ class RMPCOptions:
             raise unknown_name("tube", self.tube, TUBES)
         if not (self.check_tol > 0):
             raise ProblemDefinitionError(f"check_tol = {self.check_tol!r}; expected > 0.")
+        for key, value in dict(self.backoff or {}).items():
+            pair = np.broadcast_to(np.asarray(value, float), (2,)) if np.ndim(value) < 2 \
+                else np.zeros(0)
+            if pair.size != 2 or not np.all(np.isfinite(pair)) or np.any(pair < 0):
+                raise ProblemDefinitionError(
+                    f"backoff[{key!r}] = {value!r}; expected a float >= 0 or a pair "
+                    "(lower, upper) of floats >= 0 in the state's units.")
+
+    def backoff_arrays(self, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+        """Back-offs (lower, upper) per state, in the states' units (zeros when none)."""
+        names = problem.names("states")
+        lo, hi = np.zeros(len(names)), np.zeros(len(names))
+        for key, value in dict(self.backoff or {}).items():
+            if key not in names:
+                raise unknown_name("backoff state", key, names)
+            lo[names.index(key)], hi[names.index(key)] = np.broadcast_to(
+                np.asarray(value, float), (2,))
+        return lo, hi
 
 
 @dataclass(frozen=True)
@@ -212,7 +236,8 @@ class RobustMPC:
     # ------------------------------------------------------------------ layout
     def _row_layout(self) -> _Rows:
         pr, N = self.problem, self.N
-        x_lb, x_ub = pr.lb("states"), pr.ub("states")
+        b_lo, b_hi = self.options.backoff_arrays(pr)
+        x_lb, x_ub = pr.lb("states") + b_lo, pr.ub("states") - b_hi
         u_lb, u_ub = pr.lb("inputs"), pr.ub("inputs")
         du = pr.du_max
         path_scale = max(float(np.sum(self.u_range)), 1e-12)

@@ -71,7 +71,7 @@ class RCCDOptions:
     start : {"olccd", "midpoint"}, Result or array
         Starting design: the OL CCD design (default, solved first), the middle of the bounds,
         a Result (its p, x0, u0) or a decision vector z = (p, x0, u0).
-    solver, curvature, bryson, lqr_q, lqr_r, cost_r
+    solver, curvature, backoff, bryson, lqr_q, lqr_r, cost_r
         rMPC options (``ccd.control.rmpc.RMPCOptions``).
     integrator, substeps
         Plant one-step map (RK4 with substeps, or cvodes).
@@ -83,6 +83,18 @@ class RCCDOptions:
         under the 2^n_d constant vertices of W; a state leaving its bounds there counts as
         infeasible (graded by the violation). A check against the linearisation error that no
         tube covers (docs/robust-mpc.md); the robustness certificate's draws stay unseen.
+    calibrate : int, optional
+        Rounds of the back-off calibration (default: 3 with ``tube="mission"``, 0 with
+        ``tube="horizon"``, the paper's). After the search, the design is
+        deployed on the nonlinear plant under the linear tube's worst-case load sequences
+        (:func:`ccd.robustness.adversarial`); every bound some sequence leaves gets a back-off
+        of ``calibrate_safety`` times that excess added to ``backoff``, and the search is
+        re-run from the design with ``calibrate_evals`` evaluations, until the check passes or
+        the rounds are spent. Meant for ``tube="mission"`` (docs/robust-mpc.md).
+    calibrate_evals : int, optional
+        NOMAD budget of each calibration re-solve (default ``max_evals // 2``).
+    calibrate_safety : float
+        Factor (>= 1) on the measured excess when it is added to the back-off.
     frame : float
         NOMAD's initial frame size as a share of each variable's range.
     min_frame : float
@@ -105,6 +117,7 @@ class RCCDOptions:
     start: Any = "olccd"
     solver: Literal["qpoases", "ipopt"] = "qpoases"
     curvature: bool = False
+    backoff: Mapping[str, Any] | None = None
     bryson: bool = True
     lqr_q: Mapping[str, float] | None = None
     lqr_r: Mapping[str, float] | None = None
@@ -113,6 +126,9 @@ class RCCDOptions:
     substeps: int = 20
     verify: bool = False
     compile: bool = True
+    calibrate: int | None = None
+    calibrate_evals: int | None = None
+    calibrate_safety: float = 1.25
     frame: float = 0.05
     min_frame: float = 1e-4
     progress: bool = False
@@ -130,6 +146,20 @@ class RCCDOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ProblemDefinitionError(f"{name} = {value!r}; expected an int >= 1.")
+        if self.calibrate is None:
+            object.__setattr__(self, "calibrate", 3 if self.tube == "mission" else 0)
+        if isinstance(self.calibrate, bool) or not isinstance(self.calibrate, int) \
+                or self.calibrate < 0:
+            raise ProblemDefinitionError(
+                f"calibrate = {self.calibrate!r}; expected an int >= 0 (rounds).")
+        if self.calibrate_evals is not None and (
+                isinstance(self.calibrate_evals, bool) or not isinstance(self.calibrate_evals, int)
+                or self.calibrate_evals < 1):
+            raise ProblemDefinitionError(
+                f"calibrate_evals = {self.calibrate_evals!r}; expected an int >= 1 or None.")
+        if not (isinstance(self.calibrate_safety, float | int) and self.calibrate_safety >= 1):
+            raise ProblemDefinitionError(
+                f"calibrate_safety = {self.calibrate_safety!r}; expected a number >= 1.")
         if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
             raise ProblemDefinitionError(f"workers = {self.workers!r}; expected an int >= 1.")
         if not isinstance(self.seed, int) or self.seed < 0:
@@ -151,7 +181,8 @@ class RCCDOptions:
     def rmpc_options(self) -> RMPCOptions:
         """Return the inner controller's options."""
         return RMPCOptions(horizon=self.horizon, solver=self.solver, tube=self.tube,
-                           curvature=self.curvature, compile=self.compile,
+                           curvature=self.curvature, backoff=self.backoff,
+                           compile=self.compile,
                            bryson=self.bryson, lqr_q=self.lqr_q, lqr_r=self.lqr_r,
                            cost_r=self.cost_r)
 
@@ -406,7 +437,60 @@ def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
 
 
 def run(problem: Problem, options: RCCDOptions) -> Result:
-    """Solve rCCD (see the module docstring)."""
+    """Solve rCCD (see the module docstring), with the back-off calibration if asked."""
+    result = _search(problem, options)
+    if options.calibrate == 0 or not result.status.ok:
+        return result
+    return _calibrate(problem, options, result)
+
+
+def _calibrate(problem: Problem, options: RCCDOptions, result: Result) -> Result:
+    """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
+    import dataclasses
+
+    from ccd.control.rmpc import RMPCOptions
+    from ccd.robustness import adversarial
+    lo, hi = RMPCOptions(backoff=options.backoff).backoff_arrays(problem)
+    names = problem.names("states")
+    budget = options.calibrate_evals or max(options.max_evals // 2, 1)
+    rounds, evals, seconds = [], 0, 0.0
+    for rnd in range(options.calibrate + 1):
+        evals += int(result.stats.get("evaluations", 0))
+        seconds += float(result.stats.get("t_total_s", 0.0))
+        check = adversarial(result, problem, integrator=options.integrator)
+        rounds.append({"round": rnd, "objective": result.objective,
+                       "backoff": {n: [float(lo[j]), float(hi[j])] for j, n in enumerate(names)
+                                   if lo[j] or hi[j]}, "adversarial": check.summary()})
+        log.info("rccd calibration round %d: J = %.6g, adversarial worst %.3g of a range",
+                 rnd, result.objective, check.worst)
+        if check.worst <= 0 or rnd == options.calibrate:
+            break
+        for key, excess in check.excess.items():
+            name, side = key.rsplit(" ", 1)
+            arr = lo if side == "lower" else hi
+            arr[names.index(name)] += options.calibrate_safety * min(excess, 1e300)
+        backoff = {n: (float(lo[j]), float(hi[j])) for j, n in enumerate(names)
+                   if lo[j] or hi[j]}
+        nxt = _search(problem, dataclasses.replace(options, backoff=backoff, start=result,
+                                                   max_evals=budget, calibrate=0),
+                      label=f"rccd back-off round {rnd + 1}")
+        if not nxt.status.ok:  # keep the last design that the search could hold
+            rounds[-1]["next"] = f"re-solve failed: {nxt.message}"
+            break
+        result = nxt
+    passed = rounds[-1]["adversarial"]["worst"] <= 0
+    note = (f"adversarial check passed after {len(rounds) - 1} back-off round(s)" if passed
+            else f"adversarial check still fails by {rounds[-1]['adversarial']['worst']:.3g} "
+                 f"of a range after {len(rounds) - 1} back-off round(s)")
+    if not passed:
+        log.warning("rccd: %s", note)
+    stats = {**result.stats, "calibration": rounds, "calibration_passed": passed,
+             "evaluations_total": evals, "t_total_all_s": seconds}
+    return dataclasses.replace(result, stats=stats, message=f"{result.message}; {note}")
+
+
+def _search(problem: Problem, options: RCCDOptions, label: str = "rccd") -> Result:
+    """One NOMAD search (with the binary mode's phase one); ``label`` names its progress bar."""
     t0 = time.perf_counter()
     evaluator = Evaluator(problem, options)
     lb, ub = decision_bounds(problem)
@@ -420,7 +504,7 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
     bar = None
     if options.progress:
         from tqdm import tqdm
-        bar = tqdm(total=options.max_evals, desc="rccd", unit="eval", leave=True)
+        bar = tqdm(total=options.max_evals, desc=label, unit="eval", leave=True)
     stats: dict = {"start": start_note, "workers": workers, "constraint": options.constraint,
                    "tube": options.tube, "horizon": options.horizon}
     # One BLAS thread in this process too, as in the workers: evaluations are then bitwise

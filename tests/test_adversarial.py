@@ -1,0 +1,89 @@
+"""Adversarial check (the linear tube's worst-case loads on the nonlinear plant) and the
+back-off calibration of rCCD (issue: certified rCCD)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import ccd
+from ccd.errors import ProblemDefinitionError
+from ccd.methods.rccd import Evaluator, RCCDOptions
+from ccd.robustness import adversarial, tube_generators
+from tests.test_rmpc import linear_problem
+
+
+def design(problem, options, z):
+    ev = Evaluator(problem, options).evaluate(np.asarray(z, float), record=True)
+    assert ev.feasible, ev.reason
+    p, x0, u0 = np.split(np.asarray(z, float), [problem.n_p, problem.n_p + problem.n_x])
+    return SimpleNamespace(p=p, x0=x0, u0=u0, x=ev.x, u=ev.u, d=problem.d_nominal,
+                           schedule=ev.schedule)
+
+
+def test_on_a_linear_plant_the_sequences_reach_the_tube_exactly():
+    pr = linear_problem(11, 3, 2, 2, 0.03)
+    r = design(pr, RCCDOptions(horizon=3, tube="mission", compile=False),
+               np.zeros(pr.n_p + pr.n_x + pr.n_u) + np.r_[0.5, 0, 0, 0, 0, 0])
+    rep = adversarial(r, problem=pr)
+    assert rep.n_sequences == 2 * pr.n_x * pr.n_steps
+    # nonlinear = linear here: the replayed extremes are the tube's, and the tube holds
+    assert abs(rep.worst - rep.linear_worst) < 1e-9
+    assert rep.linear_worst <= 1e-9
+    assert rep.excess == {}
+
+
+def test_tube_generators_give_the_deployed_linear_deviation():
+    pr = linear_problem(4, 2, 1, 1, 0.05)
+    r = design(pr, RCCDOptions(horizon=2, tube="mission", compile=False),
+               np.r_[0.5, 0.0, 0.0, 0.0])
+    G = tube_generators(pr, r)
+    rng = np.random.default_rng(1)
+    w = rng.uniform(pr.w_lb, pr.w_ub, size=(pr.n_steps, pr.n_d))
+    from ccd.robustness import rollout_many
+    x, _ = rollout_many(pr, r, (pr.d_nominal + w)[None])
+    r_w = 0.5 * (pr.w_ub - pr.w_lb)
+    for k in range(1, pr.n_steps + 1):
+        e = G[k] @ (w[:k] / r_w).ravel()
+        assert np.allclose(x[0, k] - r.x[k], e, atol=1e-12)
+
+
+def test_dual_tank_paper_design_fails_where_its_horizon_tube_stops(rccd_small):
+    rep = adversarial(rccd_small)
+    assert rep.n_sequences == 2 * 5 * 100
+    assert rep.linear_worst > 0 and rep.worst > 0  # robust over the horizon only
+    assert all(k.rsplit(" ", 1)[1] in ("lower", "upper") for k in rep.excess)
+
+
+@pytest.mark.parametrize("field, value", [("calibrate", -1), ("calibrate", 1.5),
+                                          ("calibrate_evals", 0), ("calibrate_safety", 0.5)])
+def test_calibration_options_are_checked(field, value):
+    with pytest.raises(ProblemDefinitionError, match=field):
+        RCCDOptions(**{field: value})
+
+
+def test_backoff_is_checked(dual_tank):
+    with pytest.raises(ProblemDefinitionError, match="backoff"):
+        RCCDOptions(backoff={"T_h": -1.0})
+    with pytest.raises(ccd.UnknownNameError, match="T_hh"):
+        Evaluator(dual_tank, RCCDOptions(backoff={"T_hh": 0.1}))
+
+
+def test_calibration_backs_off_by_the_measured_excess_until_the_check_passes(dual_tank):
+    # the reproduction's earlier certified design (25x temperature weights): its linear tube
+    # holds, but the nonlinear plant leaves T_h's upper bound at the tube's extremes
+    z = np.array([5.0, 5.0, 27.006115, 4.6606556, 0.38514831, 0.1, 49.725073, 35.698255,
+                  26.609955, 0.023583823, 0.16630236])
+    r = ccd.solve(dual_tank, method="rccd", tube="mission", lqr_r={"m_f": 100.0},
+                  lqr_q={"T_c": 25.0, "T_r": 25.0}, start=z, max_evals=16, calibrate=1,
+                  calibrate_evals=24, frame=0.01, workers=2)
+    first, last = r.stats["calibration"][0], r.stats["calibration"][-1]
+    assert first["backoff"] == {}
+    excess = first["adversarial"]["excess"]
+    assert excess.get("T_h upper", 0) > 0.01  # K: tens of millikelvin of linearisation error
+    for key, value in excess.items():
+        name, side = key.rsplit(" ", 1)
+        assert last["backoff"][name][0 if side == "lower" else 1] == pytest.approx(1.25 * value)
+    assert r.stats["calibration_passed"] and last["adversarial"]["worst"] <= 0
+    assert adversarial(r).worst == pytest.approx(last["adversarial"]["worst"])
+    assert ccd.robustness(r, n=200, seed=3).worst <= 1e-3
