@@ -64,6 +64,15 @@ def one_step(out: dict) -> None:
         for _ in range(n):
             F(x, u, d, p)
     out["one_step_map_us"] = median_time(run, 5) / n * 1e6
+    # the same map through one flat input and CasADi's zero-copy buffers (ccd.plant.Packed)
+    from ccd.plant import Packed
+    Fp = Packed(F)
+
+    def run_packed():
+        for _ in range(n):
+            Fp(x, u, d, p)
+    out["one_step_map_packed_us"] = median_time(run_packed, 5) / n * 1e6
+    out["one_step_map_call_over_packed"] = out["one_step_map_us"] / out["one_step_map_packed_us"]
     Fc = one_step_map(problem, "cvodes")
 
     def run_c():

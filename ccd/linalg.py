@@ -24,7 +24,7 @@ import scipy.linalg
 from ccd.errors import NotStabilizableError, ProblemDefinitionError
 
 __all__ = ["Decomposition", "controllable_decomposition", "dlqr", "solve_dare",
-           "check_stabilizable"]
+           "check_stabilizable", "lqr_gain_function"]
 
 
 @dataclass(frozen=True)
@@ -213,3 +213,55 @@ def dlqr(A, B, Q, R, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
     P = solve_dare(A, B, np.asarray(Q, float), np.asarray(R, float))
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K, P
+
+
+def lqr_gain_function(n: int, m: int, n_c: int, Q: np.ndarray, R: np.ndarray,
+                      x_scale: np.ndarray, u_scale: np.ndarray, iterations: int = 20):
+    """CasADi function: the LQR gain of a known decomposition, and whether it still holds.
+
+    ``(A, B, T, T_inv) -> (K, residual, coupling)`` for a :class:`Decomposition` (T, T_inv)
+    with n_c controllable directions, computed for nearby (A, B) (the previous mission step):
+
+    - ``coupling``: the blocks that must vanish, T_inv A T [u, c] and T_inv B [u], in the
+      scaled coordinates of :func:`controllable_decomposition` (Frobenius norm, relative to
+      ||A_s|| + ||B_s||). At most its ``tol`` (1e-9), every singular value the staircase
+      would test is below its threshold: the decomposition still holds and need not be redone.
+    - ``K``: full-state gain of ``u = K x`` (zeros on the uncontrollable directions), from the
+      stabilising DARE solution P of (A_cc, B_c, T_c' Q T_c, R) by the structure-preserving
+      doubling algorithm (Chu, Fan, Lin 2005) with a fixed number of steps. Its error falls
+      like rho^(2^k), rho the closed loop's spectral radius: 20 steps reach machine precision
+      for rho up to 0.99999.
+    - ``residual``: the DARE residual relative to 1 + ||P|| (max norms). A caller falls back to
+      the staircase and :func:`dlqr` when it is not small (a direction that has become
+      uncontrollable and unstable, which the coupling test cannot see).
+    """
+    import casadi as ca
+    A, B = ca.SX.sym("A", n, n), ca.SX.sym("B", n, m)
+    T, Ti = ca.SX.sym("T", n, n), ca.SX.sym("T_inv", n, n)
+    sx, su = np.asarray(x_scale, float), np.asarray(u_scale, float)
+    At = ca.mtimes([Ti, A, T])
+    Bt = ca.mtimes([Ti, B, ca.DM(np.diag(su))])  # T = S_x Z: At is already the scaled block
+    scale = (ca.norm_fro(ca.mtimes([ca.DM(np.diag(1 / sx)), A, ca.DM(np.diag(sx))]))
+             + ca.norm_fro(ca.mtimes([ca.DM(np.diag(1 / sx)), B, ca.DM(np.diag(su))])))
+    coupling = ca.fmax(ca.norm_fro(At[n_c:, :n_c]), ca.norm_fro(Bt[n_c:, :])) / ca.fmax(
+        scale, np.finfo(float).tiny)
+    Tc, Tic = T[:, :n_c], Ti[:n_c, :]
+    A_cc, B_c = At[:n_c, :n_c], ca.mtimes(Tic, B)
+    Qc = ca.mtimes([Tc.T, ca.DM(Q), Tc])
+    Qc = 0.5 * (Qc + Qc.T)
+    R = ca.DM(R)
+    Ak, G, H = A_cc, ca.mtimes([B_c, ca.DM(np.linalg.inv(np.asarray(R))), B_c.T]), Qc
+    eye = ca.DM.eye(n_c)
+    for _ in range(iterations):
+        W = eye + ca.mtimes(G, H)
+        WA = ca.solve(W, Ak)
+        WG = ca.solve(W, G)
+        Ak, G, H = (ca.mtimes(Ak, WA), G + ca.mtimes([Ak, WG, Ak.T]),
+                    H + ca.mtimes([Ak.T, H, WA]))
+        G, H = 0.5 * (G + G.T), 0.5 * (H + H.T)
+    P = H
+    Kc = ca.solve(R + ca.mtimes([B_c.T, P, B_c]), ca.mtimes([B_c.T, P, A_cc]))
+    res = ca.mtimes([A_cc.T, P, A_cc]) - ca.mtimes([A_cc.T, P, B_c, Kc]) + Qc - P
+    rel = ca.mmax(ca.fabs(res)) / (1 + ca.mmax(ca.fabs(P)))
+    return ca.Function(f"lqr_gain_{n}_{m}_{n_c}", [A, B, T, Ti],
+                       [-ca.mtimes(Kc, Tic), rel, coupling])

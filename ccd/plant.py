@@ -193,13 +193,59 @@ def rollout(F: ca.Function, x0, U, D, p) -> np.ndarray:
     return np.vstack([np.asarray(x0, float).reshape(1, -1), X.T])
 
 
+class FlatCall:
+    """Call a one-input, one-output CasADi Function through its zero-copy buffers.
+
+    Converting numpy arguments at a CasADi call costs 20 to 60 microseconds whatever their
+    size; ``Function.buffer()`` binds preallocated numpy arrays instead (under a microsecond
+    per call, measured in bench/run.py). ``FlatCall(fn)(z)`` writes z into the input buffer,
+    evaluates and returns a copy of the output's nonzeros. Callers that assemble the input
+    piece by piece write into ``input`` and call :meth:`run`. ``stats()`` reports the last
+    call (an embedded solver's success and status).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        if fn.n_in() != 1 or fn.n_out() != 1:
+            raise ValueError(f"{fn.name()}: expected one input and one output")
+        self.fn = fn
+        self.n_in, self.n_out = fn.nnz_in(0), fn.nnz_out(0)
+        self._bind()
+
+    def _bind(self) -> None:
+        self.input = np.zeros(self.n_in)
+        self._out = np.zeros(self.n_out)
+        self._buf, self._trigger = self.fn.buffer()
+        self._buf.set_arg(0, memoryview(self.input))
+        self._buf.set_res(0, memoryview(self._out))
+
+    def run(self) -> np.ndarray:
+        """Evaluate on the current ``input``; a copy of the output."""
+        self._trigger()
+        return self._out.copy()
+
+    def __call__(self, z) -> np.ndarray:
+        self.input[:] = z
+        return self.run()
+
+    def __getstate__(self) -> dict:  # buffers do not pickle; rebind on the other side
+        return {"fn": self.fn}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["fn"])
+
+    def stats(self) -> dict:
+        """Statistics of the last call."""
+        return self._buf.stats()
+
+
 class Packed:
     """A CasADi Function called with one flat input and one flat output.
 
     Every numpy <-> CasADi conversion costs tens of microseconds whatever its size, so the hot
     path (one call per mission step per function) packs all inputs into one vector and reads
-    all outputs from one vector. ``Packed(fn)(a, b, ...)`` returns the outputs as numpy arrays
-    of fn's shapes (column-major, like CasADi). ``compile=True`` compiles the flat function to C
+    all outputs from one vector, through zero-copy buffers (:class:`FlatCall`).
+    ``Packed(fn)(a, b, ...)`` returns the outputs as numpy arrays of fn's shapes
+    (column-major, like CasADi). ``compile=True`` compiles the flat function to C
     (``ccd.compile``).
     """
 
@@ -220,16 +266,23 @@ class Packed:
         if compile:
             from ccd.compile import compiled
             self.fn = compiled(self.fn)
-        self._splits = np.cumsum([r * c for r, c in self.out_shapes])[:-1]
+        self._call = FlatCall(self.fn)
+        sizes = [r * c for r, c in self.in_shapes]
+        self._in_slices = [slice(a, b) for a, b in zip(np.cumsum([0, *sizes[:-1]]),
+                                                        np.cumsum(sizes), strict=True)]
+        ends = np.cumsum([r * c for r, c in self.out_shapes])
+        self._out_slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
         self.source = fn
 
     def __call__(self, *args) -> list[np.ndarray]:
         """Evaluate with numpy arguments in fn's input order; outputs in fn's shapes."""
-        z = np.concatenate([np.asarray(a, float).reshape(-1, order="F") for a in args])
-        flat = np.asarray(self.fn(z.tolist()).nonzeros())
-        return [part.reshape(shape, order="F") for part, shape in
-                zip(np.split(flat, self._splits), self.out_shapes, strict=True)]
+        z = self._call.input
+        for a, sl in zip(args, self._in_slices, strict=True):
+            z[sl] = np.ravel(a, order="F")
+        flat = self._call.run()
+        return [flat[sl].reshape(shape, order="F") for sl, shape in
+                zip(self._out_slices, self.out_shapes, strict=True)]
 
     def stats(self) -> dict:
         """Statistics of the last call (for an embedded solver: its success and status)."""
-        return self.fn.stats()
+        return self._call.stats()

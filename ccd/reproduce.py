@@ -72,6 +72,9 @@ def table1_markdown(results: dict) -> str:
             gap = results[key].objective / ol.objective - 1
             lines.append(f"- {label}: J* = {results[key].objective:.4f} kg, "
                          f"{100 * gap:+.2f} % over OL CCD (paper: {100 * paper_gap:+.1f} %).")
+    if "rccd_certified" in results and "rccd" in results:
+        price = results["rccd_certified"].objective / results["rccd"].objective - 1
+        lines.append(f"- The certificate's price over rCCD as in the paper: {100 * price:+.2f} %.")
     lines += ["", "Only J*, C_c, C_h, M_f0 and M_r0 are meaningful to compare: T_f, R_s and the "
               "initial temperatures do not enter the objective and are degenerate "
               "(shared/TECHNICAL.md section 1; docs/scenario.md)."]
@@ -144,6 +147,10 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                 "gap_over_olccd": r.objective / results["olccd"].objective - 1,
                 "design": r.design, "initial_state": r.initial_state,
                 "evaluations": r.stats.get("evaluations")}
+            if key == "rccd_certified" and "rccd" in results:
+                # the price of the mission-long guarantee over the paper's per-horizon one
+                summary["designs"][key]["gap_over_rccd_paper"] = (
+                    r.objective / results["rccd"].objective - 1)
             if "calibration" in r.stats:
                 cal = r.stats["calibration"]
                 summary["designs"][key]["calibration"] = {

@@ -4,7 +4,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import ccd
-from ccd.linalg import check_stabilizable, controllable_decomposition, dlqr
+from ccd.linalg import check_stabilizable, controllable_decomposition, dlqr, lqr_gain_function
 from ccd.plant import linearize
 from tests.strategies import dual_tank_points
 
@@ -105,3 +105,25 @@ def test_decomposition_rejects_bad_shapes():
         controllable_decomposition(np.eye(2), np.ones((3, 1)))
     with pytest.raises(ccd.ProblemDefinitionError, match="positive"):
         controllable_decomposition(np.eye(2), np.ones((2, 1)), x_scale=[1, -1])
+
+
+@given(systems_with_uncontrollable_block())
+def test_doubling_gain_equals_slicot_lqr_and_detects_a_broken_decomposition(system):
+    A, B, n_c, _, scale = system
+    n, m = B.shape
+    u_scale = np.ones(m)
+    dec = controllable_decomposition(A, B, x_scale=scale)
+    Q, R = np.diag(1 / scale**2), np.eye(m)
+    fn = lqr_gain_function(n, m, n_c, Q, R, scale, u_scale)
+    K, res, coupling = (np.array(v) for v in fn(A, B, dec.T, dec.T_inv))
+    res, coupling = res.item(), coupling.item()
+    A_cc, _, _, B_c = dec.blocks(A, B)
+    T_c = dec.T[:, :n_c]
+    K_c, _ = dlqr(A_cc, B_c, T_c.T @ Q @ T_c, R, check=False)
+    K_ref = -K_c @ dec.T_inv[:n_c]
+    assert res < 1e-10
+    assert np.max(np.abs(K - K_ref)) <= 1e-8 * (1 + np.max(np.abs(K_ref)))
+    assert coupling <= 1e-9  # the staircase's own decomposition holds
+    if n > n_c:  # couple the uncontrollable block to the inputs: the decomposition breaks
+        B2 = B + 1e-3 * np.linalg.norm(B) * dec.T[:, n_c:n_c + 1] @ np.ones((1, m))
+        assert float(fn(A, B2, dec.T, dec.T_inv)[2]) > 1e-6

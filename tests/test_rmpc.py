@@ -190,3 +190,35 @@ def test_bad_options_are_named():
         RMPCOptions(solver="qpoase")
     with pytest.raises(ccd.UnknownNameError, match="lqr_q signal 'T_x'"):
         RobustMPC(ccd.problems.get("dual_tank"), RMPCOptions(lqr_q={"T_x": 1.0}))
+
+
+_GAIN_MPC = {}
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.data())
+def test_reused_decomposition_gives_the_gain_of_a_fresh_one(data):
+    """The gain reuses the last step's decomposition while it holds: same gain as a fresh
+    staircase and SLICOT Riccati solve at the new point."""
+    from tests.strategies import dual_tank_points
+    pr = ccd.problems.get("dual_tank")
+    if not _GAIN_MPC:
+        _GAIN_MPC["mpc"] = RobustMPC(pr, RMPCOptions())
+    mpc = _GAIN_MPC["mpc"]
+    first = data.draw(dual_tank_points(pr))
+    second = data.draw(dual_tank_points(pr))
+    lin1 = linearize(mpc.lin, *first)
+    lin2 = linearize(mpc.lin, *second)
+    mpc._decomposition = None
+    mpc.gain(lin1)
+    kept = mpc._decomposition
+    K, nc = mpc.gain(lin2)  # the decomposition of the first point, if it still holds
+    dec = ccd.linalg.controllable_decomposition(lin2.A, lin2.B, mpc.x_range, mpc.u_range)
+    assert nc == dec.n_controllable
+    A_cc, _, _, B_c = dec.blocks(lin2.A, lin2.B)
+    T_c = dec.T[:, :nc]
+    K_c, _ = ccd.linalg.dlqr(A_cc, B_c, T_c.T @ mpc.Q @ T_c, mpc.R, check=False)
+    K_ref = -K_c @ dec.T_inv[:nc]
+    assert np.max(np.abs(K - K_ref)) <= 1e-7 * (1 + np.max(np.abs(K_ref)))
+    if nc == kept.n_controllable == 4:  # the total mass is uncontrollable everywhere
+        assert mpc._decomposition is kept

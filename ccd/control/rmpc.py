@@ -42,13 +42,15 @@ import numpy as np
 
 from ccd.control import StepOutcome
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
-from ccd.linalg import controllable_decomposition, dlqr
-from ccd.plant import Packed, linearization, linearize, one_step_map
+from ccd.linalg import controllable_decomposition, dlqr, lqr_gain_function
+from ccd.plant import FlatCall, Packed, linearization, linearize, one_step_map
 from ccd.problem import Problem
 
 __all__ = ["RMPCOptions", "RobustMPC", "RMPCState"]
 
 SOLVERS = ("qpoases", "ipopt")
+_RANK_TOL = 1e-9       # relative rank tolerance of the staircase (ccd.linalg)
+_RICCATI_TOL = 1e-10   # DARE residual (relative) accepted from the doubling algorithm
 TUBES = ("horizon", "mission")
 
 
@@ -205,6 +207,8 @@ class RobustMPC:
         self.lin = Packed(linearization(problem, self.F), compile=self.options.compile)
         self.F_step = Packed(self.F, compile=self.options.compile)
         self._hess = None
+        self._decomposition = None  # the last step's (reused while it holds; see gain)
+        self._gain_fns: dict[int, Packed] = {}
         if self.options.tube == "mission" and self.options.curvature:
             self._hess = Packed(_hessians(problem, self.F))
         pr, opt = problem, self.options
@@ -278,21 +282,49 @@ class RobustMPC:
     def gain(self, lin) -> tuple[np.ndarray, int]:
         """Full-state LQR gain on the controllable subsystem (u = c + K dx).
 
+        The decomposition of the previous call is reused while it still decomposes (A, B)
+        (its coupling blocks below the staircase's rank threshold); the Riccati equation is
+        solved by the doubling algorithm in one compiled CasADi call
+        (``ccd.linalg.lqr_gain_function``). When the reused decomposition no longer holds or
+        the doubling residual is not small, the staircase runs again, and SLICOT's SB02OD
+        (``ccd.linalg.dlqr``) is the last resort.
+
         Raises
         ------
         NotStabilizableError
             When the controllable subsystem's Riccati equation has no stabilising solution.
         """
-        dec = controllable_decomposition(lin.A, lin.B, self.x_range, self.u_range)
+        dec = self._decomposition
+        if dec is not None:
+            K, res, coupling = self._gain_fn(dec.n_controllable)(lin.A, lin.B, dec.T, dec.T_inv)
+            if coupling[0, 0] <= _RANK_TOL and res[0, 0] <= _RICCATI_TOL:
+                return K, dec.n_controllable
+        dec = controllable_decomposition(lin.A, lin.B, self.x_range, self.u_range,
+                                         tol=_RANK_TOL)
         nc = dec.n_controllable
         if nc == 0:
             raise NotStabilizableError("no controllable direction at this point")
+        self._decomposition = dec
+        K, res, _ = self._gain_fn(nc)(lin.A, lin.B, dec.T, dec.T_inv)
+        if res[0, 0] <= _RICCATI_TOL:
+            return K, nc
         A_cc, _, _, B_c = dec.blocks(lin.A, lin.B)
         T_c = dec.T[:, :nc]
         Q_c = T_c.T @ self.Q @ T_c
         # (A_cc, B_c) is controllable by construction: no second stabilisability check
         K_c, _ = dlqr(A_cc, B_c, 0.5 * (Q_c + Q_c.T), self.R, check=False)
         return -K_c @ dec.T_inv[:nc, :], nc
+
+    def _gain_fn(self, n_c: int) -> Packed:
+        """Return the compiled gain function for n_c controllable directions (built once)."""
+        fn = self._gain_fns.get(n_c)
+        if fn is None:
+            pr = self.problem
+            fn = Packed(lqr_gain_function(pr.n_x, pr.n_u, n_c, self.Q, self.R, self.x_range,
+                                          self.u_range).expand(),
+                        compile=self.options.compile)
+            self._gain_fns[n_c] = fn
+        return fn
 
     def step(self, k: int, x: np.ndarray, u_prev: np.ndarray, preview: np.ndarray,
              p: np.ndarray, state: RMPCState) -> tuple[StepOutcome, RMPCState]:
@@ -446,9 +478,12 @@ class RobustMPC:
                            uba=ca.fmax(uba_s, lba_s))
             az = ca.mtimes(A_s, sol["x"])
             outs = [gap_s, sol["x"], ca.fmax(lba_s - az, az - uba_s)]
-        self._step_sizes = np.cumsum([o.numel() for o in outs])[:-1]
-        self._step_fn = ca.Function("rmpc_step", [flat_in], [ca.vertcat(*outs)],
-                                    {"error_on_fail": False})
+        ends = np.cumsum([o.numel() for o in outs])
+        self._step_out = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self._step_fn = FlatCall(ca.Function("rmpc_step", [flat_in], [ca.vertcat(*outs)],
+                                             {"error_on_fail": False}))
+        sizes = np.cumsum([0, *(v.numel() for v in inputs)])
+        self._step_slices = [slice(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
         self._banner_shown = False
 
     def _tightened_step(self, lin, K, preview, x_e, u_e, d_e, n_active, state):
@@ -460,16 +495,17 @@ class RobustMPC:
         args = [vals[k] for k in self._param_names]
         if state.G is not None and state.G.shape[1]:
             t_margin, t_shift = _tube_terms(*self._tube_fn(*args), state)
-        z = np.concatenate([np.asarray(a, float).reshape(-1, order="F") for a in
-                            (*args, [n_active], t_margin, t_shift)]).tolist()
+        z = self._step_fn.input
+        for a, sl in zip((*args, n_active, t_margin, t_shift), self._step_slices, strict=True):
+            z[sl] = np.ravel(a, order="F")
         if self._banner_shown:
-            flat = self._step_fn(z)
+            flat = self._step_fn.run()
         else:  # qpOASES prints its licence banner on its first solve in a process
             with _quiet_stdout():
-                flat = self._step_fn(z)
+                flat = self._step_fn.run()
             self._banner_shown = True
         stats = self._step_fn.stats() if self._qp is not None else {"success": True}
-        return np.split(np.asarray(flat.nonzeros()), self._step_sizes), stats
+        return [flat[sl] for sl in self._step_out], stats
 
     # ------------------------------------------------------------------ solvers
     def _solve_nlp(self, lin, K, preview, x_e, u_e, d_e, n_active):
