@@ -175,9 +175,14 @@ def main() -> None:
     args = parser.parse_args()
     out = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
                        "ccd": ccd.__version__}}
-    for name in args.only or SECTIONS:
-        SECTIONS[name](out)
-    print(json.dumps(out, indent=2))
+    try:
+        for name in args.only or SECTIONS:
+            try:
+                SECTIONS[name](out)
+            except Exception as exc:  # keep the other sections' numbers
+                out.setdefault("errors", {})[name] = f"{type(exc).__name__}: {exc}"
+    finally:  # an interrupted run still prints what it measured
+        print(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -10,14 +10,13 @@ whole as soon as it is ready, so an interrupted run keeps what it found.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import ccd
 from ccd.figures import case_study_figure, robustness_figure
 from ccd.report import design_table
+from ccd.result import write_text_atomic
 
 __all__ = ["reproduce", "PAPER_TABLE1"]
 
@@ -41,17 +40,6 @@ CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "frame": 0.01, "max_eva
 DESIGNS = (("olccd", "OL CCD", {}),
            ("rccd", "rCCD (paper)", {"tube": "horizon"}),
            ("rccd_certified", "rCCD certified", CERTIFIED))
-
-
-def _write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def table1_markdown(results: dict) -> str:
@@ -100,7 +88,7 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
     results: dict = {}
 
     def write_summary():
-        _write_text(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
+        write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
 
     try:
         def saved(key):
@@ -157,7 +145,7 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                     "passed": r.stats["calibration_passed"], "rounds": len(cal) - 1,
                     "backoff": cal[-1]["backoff"],
                     "evaluations_total": r.stats["evaluations_total"]}
-        _write_text(out / "table1.md", table1_markdown(results))
+        write_text_atomic(out / "table1.md", table1_markdown(results))
         write_summary()
 
         stages.set_description("reproduce: case studies")

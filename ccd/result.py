@@ -194,6 +194,20 @@ class Result:
         return path
 
 
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write a text file whole or not at all (a temporary file, renamed into place)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def provenance() -> dict:
     """Versions of ccd and of the solvers, the Python version and the time."""
     from importlib.metadata import PackageNotFoundError, version

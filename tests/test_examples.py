@@ -25,3 +25,16 @@ def test_new_plant_example_runs_as_a_script():
     out = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py")],
                          capture_output=True, text=True, timeout=300, check=True)
     assert "status: success" in out.stdout and "J*" in out.stdout
+
+
+def test_w_sweep_example_writes_its_summary_and_figure(tmp_path):
+    import json
+    out = tmp_path / "sweep"
+    subprocess.run([sys.executable, str(ROOT / "examples" / "w_sweep.py"), "--scales", "0.5",
+                    "--max-evals", "16", "--draws", "20", "--out", str(out)],
+                   capture_output=True, text=True, timeout=600, check=True)
+    rows = json.loads((out / "summary.json").read_text())
+    assert [r["w_scale"] for r in rows] == [0.5]
+    assert rows[0]["olccd"]["status"] == "success" and "violating" in rows[0]["olccd"]
+    assert (out / "w_sweep.png").stat().st_size > 10_000
+    assert {p.name for p in out.glob("*.h5")} >= {"olccd_w0.5.h5", "rccd_w0.5.h5"}

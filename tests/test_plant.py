@@ -93,3 +93,22 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
     monkeypatch.setenv("CCD_CACHE", str(tmp_path / "other"))
     monkeypatch.setattr("shutil.which", lambda name: "/nonexistent/cc")
     assert compiled(maps["F"]) is maps["F"]  # a broken compiler: the VM function, a warning
+
+
+@given(dual_tank_points(ccd.problems.get("dual_tank")))
+def test_packed_buffers_give_the_plain_call(maps, point):
+    """Packed calls through CasADi's zero-copy buffers: same numbers as a plain call, also
+    after the buffers are reused for other arguments and after a pickle round trip."""
+    import pickle
+
+    from ccd.plant import FlatCall, Packed
+    x, u, d, p = point
+    packed = Packed(maps["lin"])
+    packed(x + 1.0, u, d, p)  # stale inputs must not leak into the next call
+    plain = [np.array(v) for v in maps["lin"](x, u, d, p)]
+    for got, want in zip(packed(x, u, d, p), plain, strict=True):
+        assert got.shape == want.shape and np.array_equal(got, want)
+    flat = FlatCall(packed.fn)
+    z = np.concatenate([x, u, d, p])
+    again = pickle.loads(pickle.dumps(flat))
+    assert np.array_equal(again(z), flat(z))

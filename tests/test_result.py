@@ -73,3 +73,20 @@ def test_result_is_plain_data(olccd_result):
     back = pickle.loads(pickle.dumps(olccd_result))
     assert results_equal(back, olccd_result)
     assert isinstance(olccd_result.x, np.ndarray)
+
+
+def test_text_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    from ccd.result import write_text_atomic
+    path = write_text_atomic(tmp_path / "a.md", "first\n")
+    assert path.read_text() == "first\n"
+
+    class Boom(Exception):
+        pass
+
+    def fail(*a, **k):
+        raise Boom
+    monkeypatch.setattr("ccd.result.os.replace", fail)
+    with pytest.raises(Boom):
+        write_text_atomic(tmp_path / "a.md", "second\n")
+    assert path.read_text() == "first\n"  # the old file stays whole, no temporary is left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.md"]
