@@ -62,8 +62,9 @@ def _cmd_solve(args) -> int:
     result = ccd.solve(problem, method=args.method, **options)
     print(design_table([result]))
     print(f"status: {result.status.value} ({result.message})")
-    if "t_total_s" in result.stats:
-        print(f"time: {result.stats['t_total_s']:.1f} s")
+    seconds = result.stats.get("t_total_all_s", result.stats.get("t_total_s"))
+    if seconds is not None:
+        print(f"time: {seconds:.1f} s")
     if args.out:
         path = result.save(args.out)
         print(f"saved {path}")

@@ -96,8 +96,8 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
             if reuse and path.exists():
                 r = ccd.load(path)
                 if r.status.ok and r.status is not ccd.Status.INTERRUPTED:
-                    summary["timings_s"][key] = r.stats.get("t_total_s",
-                                                            r.stats.get("t_solve_s", 0.0))
+                    summary["timings_s"][key] = r.stats.get(
+                        "t_total_all_s", r.stats.get("t_total_s", r.stats.get("t_solve_s", 0.0)))
                     summary.setdefault("reused", []).append(key)
                     return r
             return None
@@ -134,7 +134,7 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                 "label": label, "status": r.status.value, "objective_kg": r.objective,
                 "gap_over_olccd": r.objective / results["olccd"].objective - 1,
                 "design": r.design, "initial_state": r.initial_state,
-                "evaluations": r.stats.get("evaluations")}
+                "evaluations": r.stats.get("evaluations_total", r.stats.get("evaluations"))}
             if key == "rccd_certified" and "rccd" in results:
                 # the price of the mission-long guarantee over the paper's per-horizon one
                 summary["designs"][key]["gap_over_rccd_paper"] = (

@@ -40,7 +40,8 @@ designs = {"OL CCD": ol, "rCCD (paper)": paper, "rCCD certified": certified}
 print(design_table(list(designs.values()), list(designs)))
 for label, r in list(designs.items())[1:]:
     print(f"{label}: {100 * (r.objective / ol.objective - 1):+.2f} % mass over OL CCD "
-          f"({r.status.value}, {r.stats['evaluations']} evaluations; {r.message})")
+          f"({r.status.value}, {r.stats.get('evaluations_total', r.stats['evaluations'])} "
+          f"evaluations; {r.message})")
 
 # 3. deployment: stored inputs (OL) or stored schedule u = c + K (x - x_e) + u_e (rCCD)
 for profile in ("nominal", "profile1", "profile2"):

@@ -69,11 +69,14 @@ def test_backoff_is_checked(dual_tank):
         Evaluator(dual_tank, RCCDOptions(backoff={"T_hh": 0.1}))
 
 
+# the reproduction's earlier certified design (25x temperature weights): its linear tube
+# holds, but the nonlinear plant leaves T_h's upper bound at the tube's extremes
+EARLIER = np.array([5.0, 5.0, 27.006115, 4.6606556, 0.38514831, 0.1, 49.725073, 35.698255,
+                    26.609955, 0.023583823, 0.16630236])
+
+
 def test_calibration_backs_off_by_the_measured_excess_until_the_check_passes(dual_tank):
-    # the reproduction's earlier certified design (25x temperature weights): its linear tube
-    # holds, but the nonlinear plant leaves T_h's upper bound at the tube's extremes
-    z = np.array([5.0, 5.0, 27.006115, 4.6606556, 0.38514831, 0.1, 49.725073, 35.698255,
-                  26.609955, 0.023583823, 0.16630236])
+    z = EARLIER
     r = ccd.solve(dual_tank, method="rccd", tube="mission", lqr_r={"m_f": 100.0},
                   lqr_q={"T_c": 25.0, "T_r": 25.0}, start=z, max_evals=16, calibrate=1,
                   calibrate_evals=24, frame=0.01, workers=2)
@@ -87,3 +90,20 @@ def test_calibration_backs_off_by_the_measured_excess_until_the_check_passes(dua
     assert r.stats["calibration_passed"] and last["adversarial"]["worst"] <= 0
     assert adversarial(r).worst == pytest.approx(last["adversarial"]["worst"])
     assert ccd.robustness(r, n=200, seed=3).worst <= 1e-3
+
+
+def test_a_calibration_that_cannot_hold_says_so_and_keeps_the_last_design(dual_tank, caplog):
+    # a safety factor so large that the back-off empties T_h's band: the re-solve finds nothing
+    with pytest.warns(RuntimeWarning, match="adversarial check still fails"):
+        r = ccd.solve(dual_tank, method="rccd", tube="mission", lqr_r={"m_f": 100.0},
+                      lqr_q={"T_c": 25.0, "T_r": 25.0}, start=EARLIER, max_evals=8,
+                      calibrate=2, calibrate_evals=8, calibrate_safety=1e4, frame=0.01,
+                      workers=1)
+    cal = r.stats["calibration"]
+    assert len(cal) == 1 and cal[0]["next"].startswith("re-solve failed")
+    assert not r.stats["calibration_passed"]
+    assert "adversarial check still fails" in r.message
+    assert r.schedule is not None and r.status.ok  # the design of round 0, whole
+    assert r.stats["evaluations_total"] >= 16
+    assert any("still fails" in rec.getMessage() for rec in caplog.records)
+    assert "with the back-off is too large" in cal[0]["next"]

@@ -517,7 +517,9 @@ class RobustMPC:
     def _empty_band(self, gap: np.ndarray) -> str:
         i = int(np.argmax(gap))
         return (f"tightened bounds of {self.rows.labels[i]} are empty (the margin exceeds the "
-                f"band by {gap[i]:.4g} range units): W is too large for this step")
+                f"band by {gap[i]:.4g} range units): W"
+                + (" with the back-off" if self.options.backoff else "")
+                + " is too large for this step")
 
     def _diagnose(self, lin, K, preview, x_e, u_e, d_e, n_active, state, status) -> str:
         """Why the QP failed: an empty tightened band, or infeasibility of the rows jointly."""

@@ -30,6 +30,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -438,13 +439,14 @@ def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
 
 def run(problem: Problem, options: RCCDOptions) -> Result:
     """Solve rCCD (see the module docstring), with the back-off calibration if asked."""
+    t0 = time.perf_counter()
     result = _search(problem, options)
-    if options.calibrate == 0 or not result.status.ok:
+    if options.calibrate == 0 or not result.status.ok or result.status is Status.INTERRUPTED:
         return result
-    return _calibrate(problem, options, result)
+    return _calibrate(problem, options, result, t0)
 
 
-def _calibrate(problem: Problem, options: RCCDOptions, result: Result) -> Result:
+def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float) -> Result:
     """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
     import dataclasses
 
@@ -453,39 +455,51 @@ def _calibrate(problem: Problem, options: RCCDOptions, result: Result) -> Result
     lo, hi = RMPCOptions(backoff=options.backoff).backoff_arrays(problem)
     names = problem.names("states")
     budget = options.calibrate_evals or max(options.max_evals // 2, 1)
-    rounds, evals, seconds = [], 0, 0.0
+    rounds, evals = [], 0
     for rnd in range(options.calibrate + 1):
         evals += int(result.stats.get("evaluations", 0))
-        seconds += float(result.stats.get("t_total_s", 0.0))
-        check = adversarial(result, problem, integrator=options.integrator)
+        interrupted = result.status is Status.INTERRUPTED  # Ctrl-C: keep it, check nothing
+        check = None if interrupted else adversarial(result, problem,
+                                                      integrator=options.integrator)
         rounds.append({"round": rnd, "objective": result.objective,
                        "backoff": {n: [float(lo[j]), float(hi[j])] for j, n in enumerate(names)
-                                   if lo[j] or hi[j]}, "adversarial": check.summary()})
+                                   if lo[j] or hi[j]},
+                       "adversarial": None if check is None else check.summary()})
+        if check is None or check.worst <= 0 or rnd == options.calibrate:
+            break
         log.info("rccd calibration round %d: J = %.6g, adversarial worst %.3g of a range",
                  rnd, result.objective, check.worst)
-        if check.worst <= 0 or rnd == options.calibrate:
-            break
         for key, excess in check.excess.items():
             name, side = key.rsplit(" ", 1)
             arr = lo if side == "lower" else hi
             arr[names.index(name)] += options.calibrate_safety * min(excess, 1e300)
         backoff = {n: (float(lo[j]), float(hi[j])) for j, n in enumerate(names)
                    if lo[j] or hi[j]}
-        nxt = _search(problem, dataclasses.replace(options, backoff=backoff, start=result,
-                                                   max_evals=budget, calibrate=0),
-                      label=f"rccd back-off round {rnd + 1}")
+        with warnings.catch_warnings():  # a failed re-solve is reported below, once
+            warnings.simplefilter("ignore", RuntimeWarning)
+            nxt = _search(problem, dataclasses.replace(
+                options, backoff=backoff, start=result, max_evals=budget, calibrate=0,
+                on_failure="warn"), label=f"rccd back-off round {rnd + 1}")
         if not nxt.status.ok:  # keep the last design that the search could hold
+            evals += int(nxt.stats.get("evaluations", 0))
             rounds[-1]["next"] = f"re-solve failed: {nxt.message}"
             break
         result = nxt
-    passed = rounds[-1]["adversarial"]["worst"] <= 0
-    note = (f"adversarial check passed after {len(rounds) - 1} back-off round(s)" if passed
-            else f"adversarial check still fails by {rounds[-1]['adversarial']['worst']:.3g} "
-                 f"of a range after {len(rounds) - 1} back-off round(s)")
+    last = rounds[-1]["adversarial"]
+    passed = last is not None and last["worst"] <= 0
+    n_rounds = len(rounds) - 1
+    if passed:
+        note = f"adversarial check passed after {n_rounds} back-off round(s)"
+    elif last is None:
+        note = f"interrupted in back-off round {n_rounds}: the adversarial check was not run"
+    else:
+        note = (f"adversarial check still fails by {last['worst']:.3g} of a range after "
+                f"{n_rounds} back-off round(s)")
     if not passed:
         log.warning("rccd: %s", note)
+        warnings.warn(f"rccd: {note}", RuntimeWarning, stacklevel=3)
     stats = {**result.stats, "calibration": rounds, "calibration_passed": passed,
-             "evaluations_total": evals, "t_total_all_s": seconds}
+             "evaluations_total": evals, "t_total_all_s": time.perf_counter() - t0}
     return dataclasses.replace(result, stats=stats, message=f"{result.message}; {note}")
 
 
