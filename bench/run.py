@@ -117,6 +117,20 @@ def rmpc(out: dict) -> None:
 
 
 @section
+def scale(out: dict) -> None:
+    """Cost of one evaluation against the mission's length (exact mission tube: O(n^2))."""
+    from ccd.methods.rccd import Evaluator, RCCDOptions
+    z = np.array([5.0, 5.0, 26.967, 5.0, 2.0, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    for t_final in (100, 200, 400):
+        problem = ccd.problems.get("dual_tank", t_final=t_final)
+        for tube in ("horizon", "mission"):
+            ev = Evaluator(problem, RCCDOptions(tube=tube))
+            assert ev.evaluate(z).feasible  # noqa: S101  (a design robust for 400 s)
+            out[f"eval_per_step_{tube}_{t_final}s_us"] = (
+                median_time(lambda ev=ev: ev.evaluate(z), 3) / problem.n_steps * 1e6)
+
+
+@section
 def rccd(out: dict) -> None:
     problem = ccd.problems.get("dual_tank")
     ol = ccd.solve(problem, method="olccd")
