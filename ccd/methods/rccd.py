@@ -105,7 +105,8 @@ class RCCDOptions:
     on_failure : {"warn", "raise"}
         No feasible design found: return the result with its status and warn, or raise.
     nomad : tuple of str
-        Extra NOMAD parameters, e.g. ``("DIRECTION_TYPE ORTHO N+1 QUAD",)``.
+        Extra NOMAD parameters, given after ccd's own (which they override), e.g.
+        ``("QUAD_MODEL_SEARCH true",)`` to restore NOMAD's quadratic-model search.
     """
 
     horizon: int = 10
@@ -404,6 +405,11 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
         "DISPLAY_DEGREE 0",
         f"INITIAL_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.frame * rng)} )",
         f"MIN_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.min_frame * rng)} )",
+        # NOMAD's quadratic-model search costs as much as the evaluations here (37 ms per
+        # evaluation against 45 ms for a whole mission) and does not pay on this nonsmooth
+        # constraint: without it the default run converged in 718 evaluations and 34 s to the
+        # same J (2.81898 kg) as 1000 evaluations and 61 s with it (docs/scenario.md).
+        "QUAD_MODEL_SEARCH false",
     ]
     if phase_one:  # the graded search, stopped at its first feasible point
         params.append("STOP_IF_FEASIBLE true")
