@@ -58,7 +58,9 @@ class RCCDOptions:
     horizon : int
         rMPC prediction horizon N_p (samples), default 10.
     tube : {"horizon", "mission"}
-        Robust over the horizon only (the paper) or over the whole deployed mission.
+        Robust over the horizon only (the paper; the default) or over the whole deployed
+        mission (recommended for a design that is to be deployed; with the back-off
+        calibration, docs/robust-mpc.md).
     constraint : {"graded", "binary"}
         Constraint handed to NOMAD (module docstring).
     max_evals : int
