@@ -107,3 +107,27 @@ def test_a_calibration_that_cannot_hold_says_so_and_keeps_the_last_design(dual_t
     assert r.stats["evaluations_total"] >= 16
     assert any("still fails" in rec.getMessage() for rec in caplog.records)
     assert "with the back-off is too large" in cal[0]["next"]
+
+
+def test_ctrl_c_during_a_back_off_round_keeps_that_rounds_design(dual_tank, monkeypatch):
+    import dataclasses
+
+    import ccd.methods.rccd as rccd
+    real = rccd._search
+    calls = []
+
+    def search(problem, options, label="rccd"):
+        r = real(problem, dataclasses.replace(options, max_evals=8))
+        calls.append(options.backoff)
+        if len(calls) == 1:
+            return r
+        return dataclasses.replace(r, status=ccd.Status.INTERRUPTED)  # Ctrl-C in round 1
+    monkeypatch.setattr(rccd, "_search", search)
+    with pytest.warns(RuntimeWarning, match="interrupted in back-off round 1"):
+        r = ccd.solve(dual_tank, method="rccd", tube="mission", lqr_r={"m_f": 100.0},
+                      lqr_q={"T_c": 25.0, "T_r": 25.0}, start=EARLIER, calibrate=3,
+                      frame=0.01, workers=1)
+    assert len(calls) == 2 and calls[0] is None and calls[1]["T_h"][1] > 0
+    cal = r.stats["calibration"]
+    assert [c["round"] for c in cal] == [0, 1] and cal[1]["adversarial"] is None
+    assert r.status is ccd.Status.INTERRUPTED and not r.stats["calibration_passed"]
