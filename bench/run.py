@@ -183,6 +183,37 @@ def certified(out: dict) -> None:
     out["certified_draws_violating"] = ccd.robustness(r, n=1000, seed=0).summary()["violating"]
 
 
+@section
+def nomad_quad(out: dict) -> None:
+    """NOMAD's quadratic-model search, off (ccd's default) against on, side by side."""
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    for label, extra in (("off", ()), ("on", ("QUAD_MODEL_SEARCH true",))):
+        t0 = time.perf_counter()
+        r = ccd.solve(problem, method="rccd", start=ol, nomad=extra)
+        seconds = time.perf_counter() - t0
+        out[f"rccd_quad_{label}"] = {"time_s": seconds, "evaluations": r.stats["evaluations"],
+                                     "objective_kg": r.objective,
+                                     "s_per_evaluation": seconds / r.stats["evaluations"]}
+    out["rccd_quad_on_over_off_time"] = (out["rccd_quad_on"]["time_s"]
+                                         / out["rccd_quad_off"]["time_s"])
+
+
+@section
+def certified_start(out: dict) -> None:
+    """The certified settings started from the OL design, with and without the m_f weight."""
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    for label, extra in (("mf100", {"lqr_r": {"m_f": 100.0}}), ("bryson", {})):
+        t0 = time.perf_counter()
+        r = ccd.solve(problem, method="rccd", start=ol, tube="mission", **extra)
+        out[f"certified_from_ol_{label}"] = {
+            "time_s": time.perf_counter() - t0, "objective_kg": r.objective,
+            "gap_over_olccd": r.objective / ol.objective - 1,
+            "calibration_passed": r.stats.get("calibration_passed"),
+            "draws_violating": ccd.robustness(r, n=1000, seed=0).summary()["violating"]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", action="append", choices=sorted(SECTIONS))

@@ -94,7 +94,7 @@ def _cmd_certify(args) -> int:
     result = ccd.load(args.file)
     rob = ccd.robustness(result, n=args.draws, seed=args.seed)
     adv = ccd.adversarial(result)
-    print(f"robustness: {int(round(rob.share_violating * rob.n))}/{rob.n} draws (seed "
+    print(f"robustness: {rob.summary()['violating']}/{rob.n} draws (seed "
           f"{rob.seed}) leave a state bound by more than {rob.threshold:g} of its range; "
           f"worst {rob.worst:+.3g}" + (f", most often {rob.most_failing}" if rob.most_failing
                                        else ""))

@@ -193,6 +193,12 @@ def rollout(F: ca.Function, x0, U, D, p) -> np.ndarray:
     return np.vstack([np.asarray(x0, float).reshape(1, -1), X.T])
 
 
+def flat_slices(sizes) -> list[slice]:
+    """Consecutive slices of a flat vector holding pieces of the given sizes."""
+    ends = np.cumsum(sizes, dtype=int)
+    return [slice(int(a), int(b)) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+
 class FlatCall:
     """Call a one-input, one-output CasADi Function through its zero-copy buffers.
 
@@ -208,12 +214,8 @@ class FlatCall:
         if fn.n_in() != 1 or fn.n_out() != 1:
             raise ValueError(f"{fn.name()}: expected one input and one output")
         self.fn = fn
-        self.n_in, self.n_out = fn.nnz_in(0), fn.nnz_out(0)
-        self._bind()
-
-    def _bind(self) -> None:
-        self.input = np.zeros(self.n_in)
-        self._out = np.zeros(self.n_out)
+        self.input = np.zeros(fn.nnz_in(0))
+        self._out = np.zeros(fn.nnz_out(0))
         self._buf, self._trigger = self.fn.buffer()
         self._buf.set_arg(0, memoryview(self.input))
         self._buf.set_res(0, memoryview(self._out))
@@ -226,12 +228,6 @@ class FlatCall:
     def __call__(self, z) -> np.ndarray:
         self.input[:] = z
         return self.run()
-
-    def __getstate__(self) -> dict:  # buffers do not pickle; rebind on the other side
-        return {"fn": self.fn}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(state["fn"])
 
     def stats(self) -> dict:
         """Statistics of the last call."""
@@ -267,11 +263,8 @@ class Packed:
             from ccd.compile import compiled
             self.fn = compiled(self.fn)
         self._call = FlatCall(self.fn)
-        sizes = [r * c for r, c in self.in_shapes]
-        self._in_slices = [slice(a, b) for a, b in zip(np.cumsum([0, *sizes[:-1]]),
-                                                        np.cumsum(sizes), strict=True)]
-        ends = np.cumsum([r * c for r, c in self.out_shapes])
-        self._out_slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self._in_slices = flat_slices([r * c for r, c in self.in_shapes])
+        self._out_slices = flat_slices([r * c for r, c in self.out_shapes])
         self.source = fn
 
     def __call__(self, *args) -> list[np.ndarray]:

@@ -56,6 +56,31 @@ def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
     return w, kind
 
 
+def _loads(problem: Problem, D: np.ndarray) -> np.ndarray:
+    """Profiles clipped to the disturbances' physical ranges (e.g. Q_h >= 0), which win over W."""
+    lo = np.array([s.lb for s in problem.disturbances])
+    hi = np.array([s.ub for s in problem.disturbances])
+    return np.clip(D, lo, hi)
+
+
+def _state_ranges(problem: Problem) -> np.ndarray:
+    x_lb, x_ub = problem.lb("states"), problem.ub("states")
+    return np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
+
+
+def _state_excess(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far rollouts x (n, n_steps + 1, n_x) go below / above the state bounds after x_0.
+
+    In the states' units; -inf where a side is unbounded, +inf where the plant blew up.
+    """
+    x_lb, x_ub = problem.lb("states"), problem.ub("states")
+    bad = ~np.isfinite(x[:, 1:])
+    below = np.where(bad, np.inf, x_lb - x[:, 1:])
+    above = np.where(bad, np.inf, x[:, 1:] - x_ub)
+    return (np.where(np.isfinite(x_lb), below, -np.inf),
+            np.where(np.isfinite(x_ub), above, -np.inf))
+
+
 def batch_map(F, n_draws: int):
     """Map the one-step map over n_draws columns (threads for large batches)."""
     threads = os.cpu_count() or 1
@@ -165,21 +190,12 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
     problem = problem or problem_of(result)
     w, _ = draw_uncertainty(problem, n, seed)
     base = np.asarray(result.d if profile is None else profile, float)
-    D = base[None, :, :] + w
-    lb = np.array([s.lb for s in problem.disturbances])
-    ub = np.array([s.ub for s in problem.disturbances])
-    D = np.clip(D, lb, ub)  # physical ranges (e.g. Q_h >= 0) win over the box
-    x, _ = rollout_many(problem, result, D)
-    x_lb, x_ub = problem.lb("states"), problem.ub("states")
-    rng = np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
-    low = (x_lb - x[:, 1:]) / rng
-    high = (x[:, 1:] - x_ub) / rng
-    low = np.where(np.isfinite(x_lb), low, -np.inf)
-    high = np.where(np.isfinite(x_ub), high, -np.inf)
-    worst_low = low.max(axis=1)    # (n, n_x)
-    worst_high = high.max(axis=1)
+    x, _ = rollout_many(problem, result, _loads(problem, base[None, :, :] + w))
+    below, above = _state_excess(problem, x)
+    rng = _state_ranges(problem)
+    worst_low = below.max(axis=1) / rng    # (n, n_x)
+    worst_high = above.max(axis=1) / rng
     per_draw = np.maximum(worst_low.max(axis=1), worst_high.max(axis=1))
-    per_draw = np.where(np.isfinite(per_draw), per_draw, np.inf)
     failures = {}
     for j, s in enumerate(problem.states):
         for side, arr in (("lower", worst_low[:, j]), ("upper", worst_high[:, j])):
@@ -266,7 +282,7 @@ def adversarial(result: Result, problem: Problem | None = None, integrator: str 
     w_c = 0.5 * (problem.w_ub + problem.w_lb)
     r_w = 0.5 * (problem.w_ub - problem.w_lb)
     x_lb, x_ub = problem.lb("states"), problem.ub("states")
-    rng = np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
+    rng = _state_ranges(problem)
     x_nom = np.asarray(result.x, float)
     seqs, linear = [], -np.inf
     for k in range(1, n + 1):
@@ -281,15 +297,9 @@ def adversarial(result: Result, problem: Problem | None = None, integrator: str 
                 linear = max(linear, side * (x_nom[k, i] + side * half[i] - bound) / rng[i])
     if not seqs:
         return AdversarialReport(0, -np.inf, -np.inf, {})
-    lo = np.array([s.lb for s in problem.disturbances])
-    hi = np.array([s.ub for s in problem.disturbances])
-    D = np.clip(np.asarray(result.d, float)[None] + np.array(seqs), lo, hi)
+    D = _loads(problem, np.asarray(result.d, float)[None] + np.array(seqs))
     x, _ = rollout_many(problem, result, D, F=F)
-    bad = ~np.isfinite(x[:, 1:])  # a plant that blew up violates every bound it has
-    above = np.where(bad, np.inf, x[:, 1:] - x_ub)
-    below = np.where(bad, np.inf, x_lb - x[:, 1:])
-    above = np.where(np.isfinite(x_ub), above, -np.inf).max(axis=(0, 1))
-    below = np.where(np.isfinite(x_lb), below, -np.inf).max(axis=(0, 1))
+    below, above = (v.max(axis=(0, 1)) for v in _state_excess(problem, x))
     excess = {f"{s.name} {side}": float(v) for j, s in enumerate(problem.states)
               for side, v in (("lower", below[j]), ("upper", above[j])) if v > 0}
     worst = float(np.max(np.maximum(above, below) / rng))

@@ -98,9 +98,7 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
 @given(dual_tank_points(ccd.problems.get("dual_tank")))
 def test_packed_buffers_give_the_plain_call(maps, point):
     """Packed calls through CasADi's zero-copy buffers: same numbers as a plain call, also
-    after the buffers are reused for other arguments and after a pickle round trip."""
-    import pickle
-
+    after the buffers were used for other arguments."""
     from ccd.plant import FlatCall, Packed
     x, u, d, p = point
     packed = Packed(maps["lin"])
@@ -110,5 +108,4 @@ def test_packed_buffers_give_the_plain_call(maps, point):
         assert got.shape == want.shape and np.array_equal(got, want)
     flat = FlatCall(packed.fn)
     z = np.concatenate([x, u, d, p])
-    again = pickle.loads(pickle.dumps(flat))
-    assert np.array_equal(again(z), flat(z))
+    assert np.array_equal(flat(z), np.concatenate([v.ravel(order="F") for v in plain]))

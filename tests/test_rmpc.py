@@ -222,3 +222,39 @@ def test_reused_decomposition_gives_the_gain_of_a_fresh_one(data):
     assert np.max(np.abs(K - K_ref)) <= 1e-7 * (1 + np.max(np.abs(K_ref)))
     if nc == kept.n_controllable == 4:  # the total mass is uncontrollable everywhere
         assert mpc._decomposition is kept
+
+
+def test_backoff_tightens_only_its_state_rows_and_the_step_respects_it():
+    pr = ccd.problems.get("dual_tank")
+    plain = RobustMPC(pr, RMPCOptions())
+    backed = RobustMPC(pr, RMPCOptions(backoff={"T_h": (0.0, 0.5), "M_r": 0.01}))
+    rows = plain.rows
+    names = pr.names("states")
+    states = rows.kind == 0  # finite bounds: their differences are the back-offs
+    d_lb = np.where(states, backed.rows.lb - np.where(states, rows.lb, 0), 0)
+    d_ub = np.where(states, np.where(states, rows.ub, 0) - backed.rows.ub, 0)
+    for j, (lo, hi) in enumerate(((0.0, 0.0), (0.01, 0.01), (0.0, 0.5), (0.0, 0.0), (0.0, 0.0))):
+        sel = (rows.kind == 0) & (rows.signal == j)
+        assert np.allclose(d_lb[sel], lo) and np.allclose(d_ub[sel], hi), names[j]
+    other = rows.kind != 0
+    assert np.array_equal(backed.rows.lb[other], rows.lb[other])
+    assert np.array_equal(backed.rows.ub[other], rows.ub[other])
+    # one step from a point with room: the predicted worst-case T_h stays 0.5 K below 50 C
+    x = np.array([0.37, 0.1, 48.0, 42.4, 32.8])
+    u = np.array([0.027, 0.26])
+    p = np.array([5.0, 5.0, 26.967, 5.0])
+    preview = pr.d_nominal[:backed.N]
+    out, _ = backed.step(0, x, u, preview, p, backed.initial_state(x, u, p))
+    assert out.feasible, out.reason
+    lin = linearize(backed.lin, x, u, preview[0], p)
+    Zc, z0, Zw, _, _ = backed.row_maps(lin, out.K, preview, x, u, preview[0])
+    worst = Zc @ out.info["C"] + z0 + Zw @ np.tile(backed.w_c, backed.N) + np.abs(Zw) @ np.tile(
+        backed.w_r, backed.N)
+    sel = (rows.kind == 0) & (rows.signal == 2)
+    assert np.max(worst[sel]) <= 50.0 - 0.5 + 1e-7
+
+
+@pytest.mark.parametrize("value", [-1.0, (0.1, 0.2, 0.3), "abc", (0.1, float("nan"))])
+def test_bad_backoff_is_named(value):
+    with pytest.raises(ccd.ProblemDefinitionError, match=r"backoff\['T_h'\]"):
+        RMPCOptions(backoff={"T_h": value})

@@ -43,7 +43,7 @@ import numpy as np
 from ccd.control import StepOutcome
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
 from ccd.linalg import controllable_decomposition, dlqr, lqr_gain_function
-from ccd.plant import FlatCall, Packed, linearization, linearize, one_step_map
+from ccd.plant import FlatCall, Packed, flat_slices, linearization, linearize, one_step_map
 from ccd.problem import Problem
 
 __all__ = ["RMPCOptions", "RobustMPC", "RMPCState"]
@@ -89,8 +89,8 @@ class RMPCOptions:
     backoff : mapping name -> (float, float), optional
         Extra tightening of every predicted row of a state, (lower, upper) in the state's
         units (a single float: both sides). Room the linear tube leaves for the nonlinear
-        plant's linearisation error; ``ccd.calibrate`` sizes it from the adversarial check
-        (docs/robust-mpc.md). Default none.
+        plant's linearisation error; rCCD's ``calibrate`` option sizes it from the adversarial
+        check (docs/robust-mpc.md). Default none.
     compile : bool
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``); the
         first build of a new function takes a few seconds.
@@ -121,12 +121,7 @@ class RMPCOptions:
         if not (self.check_tol > 0):
             raise ProblemDefinitionError(f"check_tol = {self.check_tol!r}; expected > 0.")
         for key, value in dict(self.backoff or {}).items():
-            pair = np.broadcast_to(np.asarray(value, float), (2,)) if np.ndim(value) < 2 \
-                else np.zeros(0)
-            if pair.size != 2 or not np.all(np.isfinite(pair)) or np.any(pair < 0):
-                raise ProblemDefinitionError(
-                    f"backoff[{key!r}] = {value!r}; expected a float >= 0 or a pair "
-                    "(lower, upper) of floats >= 0 in the state's units.")
+            _backoff_pair(key, value)
 
     def backoff_arrays(self, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
         """Back-offs (lower, upper) per state, in the states' units (zeros when none)."""
@@ -135,9 +130,21 @@ class RMPCOptions:
         for key, value in dict(self.backoff or {}).items():
             if key not in names:
                 raise unknown_name("backoff state", key, names)
-            lo[names.index(key)], hi[names.index(key)] = np.broadcast_to(
-                np.asarray(value, float), (2,))
+            lo[names.index(key)], hi[names.index(key)] = _backoff_pair(key, value)
         return lo, hi
+
+
+def _backoff_pair(key: str, value) -> np.ndarray:
+    """(lower, upper) back-off from a float or a pair, checked (both >= 0, finite)."""
+    try:
+        pair = np.broadcast_to(np.asarray(value, float), (2,))
+    except (TypeError, ValueError):
+        pair = np.zeros(0)
+    if pair.size != 2 or not np.all(np.isfinite(pair)) or np.any(pair < 0):
+        raise ProblemDefinitionError(
+            f"backoff[{key!r}] = {value!r}; expected a float >= 0 or a pair (lower, upper) of "
+            "floats >= 0 in the state's units.")
+    return pair
 
 
 @dataclass(frozen=True)
@@ -444,6 +451,10 @@ class RobustMPC:
         self._tube_fn = Packed(ca.Function("rmpc_tube_maps", params, [Ze, Zu]).expand())
         rows = self.rows
         n_active = ca.MX.sym("n_active")
+        # the rows' bounds are inputs, not constants: a back-off (or any bound change) reuses
+        # the same compiled function
+        row_lb = ca.MX.sym("row_lb", rows.lb.size)
+        row_ub = ca.MX.sym("row_ub", rows.lb.size)
         t_margin = ca.MX.sym("tube_margin", rows.lb.size)
         t_shift = ca.MX.sym("tube_shift", rows.lb.size)
         s = ca.DM(rows.scale)
@@ -451,10 +462,10 @@ class RobustMPC:
         shift = z0 + ca.mtimes(Zw, ca.DM(np.tile(self.w_c, N))) + t_shift
         last = ca.DM(np.where(rows.kind == 0, 0, -1)) + n_active
         inactive = ca.DM(rows.step) > last
-        lba = ca.if_else(inactive, -np.inf, (ca.DM(rows.lb) - shift + margin) / s)
-        uba = ca.if_else(inactive, np.inf, (ca.DM(rows.ub) - shift - margin) / s)
+        lba = ca.if_else(inactive, -np.inf, (row_lb - shift + margin) / s)
+        uba = ca.if_else(inactive, np.inf, (row_ub - shift - margin) / s)
         A = ca.mtimes(ca.diag(1 / s), Zc)
-        inputs = [*params, n_active, t_margin, t_shift]
+        inputs = [*params, n_active, row_lb, row_ub, t_margin, t_shift]
         # The row construction expands to SX (cheap per instruction); only the QP call stays
         # an MX node. error_on_fail False: an infeasible QP is a result (h_k = 1), read from
         # the function's stats.
@@ -478,12 +489,10 @@ class RobustMPC:
                            uba=ca.fmax(uba_s, lba_s))
             az = ca.mtimes(A_s, sol["x"])
             outs = [gap_s, sol["x"], ca.fmax(lba_s - az, az - uba_s)]
-        ends = np.cumsum([o.numel() for o in outs])
-        self._step_out = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self._step_out = flat_slices([o.numel() for o in outs])
         self._step_fn = FlatCall(ca.Function("rmpc_step", [flat_in], [ca.vertcat(*outs)],
                                              {"error_on_fail": False}))
-        sizes = np.cumsum([0, *(v.numel() for v in inputs)])
-        self._step_slices = [slice(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+        self._step_slices = flat_slices([v.numel() for v in inputs])
         self._banner_shown = False
 
     def _tightened_step(self, lin, K, preview, x_e, u_e, d_e, n_active, state):
@@ -496,7 +505,8 @@ class RobustMPC:
         if state.G is not None and state.G.shape[1]:
             t_margin, t_shift = _tube_terms(*self._tube_fn(*args), state)
         z = self._step_fn.input
-        for a, sl in zip((*args, n_active, t_margin, t_shift), self._step_slices, strict=True):
+        for a, sl in zip((*args, n_active, self.rows.lb, self.rows.ub, t_margin, t_shift),
+                         self._step_slices, strict=True):
             z[sl] = np.ravel(a, order="F")
         if self._banner_shown:
             flat = self._step_fn.run()

@@ -407,10 +407,10 @@ def _nomad(search: _Search, x0: np.ndarray, lb: np.ndarray, ub: np.ndarray, budg
         "DISPLAY_DEGREE 0",
         f"INITIAL_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.frame * rng)} )",
         f"MIN_FRAME_SIZE ( {fmt(f'{v:.6g}' for v in options.min_frame * rng)} )",
-        # NOMAD's quadratic-model search costs as much as the evaluations here (37 ms per
-        # evaluation against 45 ms for a whole mission) and does not pay on this nonsmooth
-        # constraint: without it the default run converged in 718 evaluations and 34 s to the
-        # same J (2.81898 kg) as 1000 evaluations and 61 s with it (docs/scenario.md).
+        # NOMAD's quadratic-model search does not pay on this nonsmooth constraint: without
+        # it the default run converges at the minimum frame after 718 evaluations, with it it
+        # spends the whole budget, 1.6x longer, for the same J to 4 digits (bench/run.py
+        # --only nomad_quad; docs/scenario.md).
         "QUAD_MODEL_SEARCH false",
     ]
     if phase_one:  # the graded search, stopped at its first feasible point
@@ -458,9 +458,8 @@ def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float
     """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
     import dataclasses
 
-    from ccd.control.rmpc import RMPCOptions
     from ccd.robustness import adversarial
-    lo, hi = RMPCOptions(backoff=options.backoff).backoff_arrays(problem)
+    lo, hi = options.rmpc_options().backoff_arrays(problem)
     names = problem.names("states")
     budget = options.calibrate_evals or max(options.max_evals // 2, 1)
     rounds, evals = [], 0
