@@ -7,7 +7,7 @@ import numpy as np
 
 import ccd
 from ccd.control.rmpc import RMPCOptions, RobustMPC
-from ccd.plant import linearize
+from ccd.model.plant import linearize
 
 problem = ccd.problems.get("dual_tank")
 p = np.array([5.0, 5.0, 26.967, 5.0])

@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import ccd  # noqa: E402
-from ccd.plant import one_step_map  # noqa: E402
+from ccd.model.plant import one_step_map  # noqa: E402
 
 SECTIONS = {}
 
@@ -64,8 +64,8 @@ def one_step(out: dict) -> None:
         for _ in range(n):
             F(x, u, d, p)
     out["one_step_map_us"] = median_time(run, 5) / n * 1e6
-    # the same map through one flat input and CasADi's zero-copy buffers (ccd.plant.Packed)
-    from ccd.plant import Packed
+    # the same map through one flat input and CasADi's zero-copy buffers (ccd.model.plant.Packed)
+    from ccd.model.plant import Packed
     Fp = Packed(F)
 
     def run_packed():
@@ -166,7 +166,7 @@ def rccd(out: dict) -> None:
 @section
 def certified(out: dict) -> None:
     """The reproduction's certified rCCD (search + back-off calibration) and its checks."""
-    from ccd.reproduce import CERTIFIED
+    from ccd.paper.reproduce import CERTIFIED
     problem = ccd.problems.get("dual_tank")
     ol = ccd.solve(problem, method="olccd")
     paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon")

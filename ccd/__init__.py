@@ -23,10 +23,10 @@ from ccd.errors import (
     UnknownNameError,
 )
 from ccd.methods import method_names, solve
-from ccd.problem import Problem, Signal
+from ccd.model.problem import Problem, Signal
 from ccd.result import Result, Schedule, Status, load
-from ccd.robustness import adversarial, robustness
-from ccd.simulate import simulate
+from ccd.analysis.robustness import adversarial, robustness
+from ccd.analysis.simulate import simulate
 
 __all__ = [
     "__version__", "solve", "load", "simulate", "robustness", "adversarial", "method_names",

@@ -108,7 +108,7 @@ def _cmd_certify(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from ccd.reproduce import reproduce
+    from ccd.paper.reproduce import reproduce
     summary = reproduce(Path(args.out), n_draws=args.draws, workers=args.workers,
                         max_evals=args.max_evals, progress=not args.quiet, reuse=args.reuse)
     print((Path(args.out) / "table1.md").read_text())

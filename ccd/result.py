@@ -19,7 +19,7 @@ import h5py
 import numpy as np
 
 from ccd.errors import CCDError, ProblemDefinitionError
-from ccd.problem import Problem
+from ccd.model.problem import Problem
 
 __all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION"]
 
@@ -77,6 +77,7 @@ class ProblemSummary:
     p_lb: np.ndarray
     p_ub: np.ndarray
     d_nominal: np.ndarray
+    source: str = ""
 
     @classmethod
     def from_problem(cls, problem: Problem, options: dict | None = None) -> ProblemSummary:
@@ -96,7 +97,7 @@ class ProblemSummary:
             u_lb=problem.lb("inputs"), u_ub=problem.ub("inputs"), du_max=problem.du_max,
             w_lb=np.array(problem.w_lb), w_ub=np.array(problem.w_ub),
             p_lb=problem.lb("params"), p_ub=problem.ub("params"),
-            d_nominal=np.array(problem.d_nominal),
+            d_nominal=np.array(problem.d_nominal), source=problem.source,
         )
 
 
@@ -244,7 +245,8 @@ def _write(f: h5py.File, r: Result) -> None:
     })
     s = r.problem
     g = f.create_group("problem")
-    g.attrs.update({"dt": s.dt, "n_steps": s.n_steps, "options_json": json.dumps(s.options)})
+    g.attrs.update({"dt": s.dt, "n_steps": s.n_steps, "options_json": json.dumps(s.options),
+                    "source": s.source})
     for key, value in s.constants.items():
         g.attrs[key] = value
     g.attrs["constants"] = _str_array(s.constants)
@@ -318,6 +320,7 @@ def load(path: str | os.PathLike) -> Result:
             dt=float(g.attrs["dt"]), n_steps=int(g.attrs["n_steps"]),
             constants={k: float(g.attrs[k]) for k in const_names}, path_names=path_names,
             **strs, **{k: g[k][()] for k in _SUMMARY_ARRAYS},
+            source=str(g.attrs.get("source", "")),
         )
         schedule = None
         if "schedule" in f:

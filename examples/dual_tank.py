@@ -16,7 +16,7 @@ from pathlib import Path
 
 import ccd
 from ccd.report import design_table
-from ccd.reproduce import CERTIFIED  # tube="mission" and its weights (docs/scenario.md)
+from ccd.paper.reproduce import CERTIFIED  # tube="mission" and its weights (docs/scenario.md)
 
 quick = "--quick" in sys.argv
 out = Path("results/example")

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 import ccd
-from ccd.problem import Problem, Signal
+from ccd.model.problem import Problem, Signal
 
 MASS = 1.0  # kg
 

@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import ccd  # noqa: E402
-from ccd.reproduce import CERTIFIED  # noqa: E402
+from ccd.paper.reproduce import CERTIFIED  # noqa: E402
 from ccd.result import write_text_atomic  # noqa: E402
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

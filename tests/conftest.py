@@ -26,7 +26,7 @@ def olccd_result(dual_tank):
 
 @pytest.fixture(scope="session")
 def maps(dual_tank):
-    from ccd.plant import linearization, one_step_map
+    from ccd.model.plant import linearization, one_step_map
     F = one_step_map(dual_tank)
     return {"F": F, "Fc": one_step_map(dual_tank, "cvodes"), "lin": linearization(dual_tank, F)}
 

@@ -9,7 +9,7 @@ import pytest
 import ccd
 from ccd.errors import ProblemDefinitionError
 from ccd.methods.rccd import Evaluator, RCCDOptions
-from ccd.robustness import adversarial, tube_generators
+from ccd.analysis.robustness import adversarial, tube_generators
 from tests.test_rmpc import linear_problem
 
 
@@ -40,7 +40,7 @@ def test_tube_generators_give_the_deployed_linear_deviation():
     G = tube_generators(pr, r)
     rng = np.random.default_rng(1)
     w = rng.uniform(pr.w_lb, pr.w_ub, size=(pr.n_steps, pr.n_d))
-    from ccd.robustness import rollout_many
+    from ccd.analysis.robustness import rollout_many
     x, _ = rollout_many(pr, r, (pr.d_nominal + w)[None])
     r_w = 0.5 * (pr.w_ub - pr.w_lb)
     for k in range(1, pr.n_steps + 1):

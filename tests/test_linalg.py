@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 
 import ccd
 from ccd.linalg import check_stabilizable, controllable_decomposition, dlqr, lqr_gain_function
-from ccd.plant import linearize
+from ccd.model.plant import linearize
 from tests.strategies import dual_tank_points
 
 PROBLEM = ccd.problems.get("dual_tank")

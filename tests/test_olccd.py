@@ -4,7 +4,7 @@
 import numpy as np
 
 import ccd
-from ccd.plant import one_step_map, rollout
+from ccd.model.plant import one_step_map, rollout
 
 
 def test_table1_ol_column(olccd_result):

@@ -3,7 +3,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import ccd
-from ccd.plant import linearize, rollout
+from ccd.model.plant import linearize, rollout
 from tests.strategies import dual_tank_points
 
 PROBLEM = ccd.problems.get("dual_tank")
@@ -69,7 +69,7 @@ def test_cvodes_conserves_mass_too(maps):
 def test_unknown_integrator_is_named():
     import pytest
 
-    from ccd.plant import Integrator
+    from ccd.model.plant import Integrator
     with pytest.raises(ccd.UnknownNameError, match="cvode.*Did you mean 'cvodes'"):
         Integrator("cvode")
     with pytest.raises(ccd.ProblemDefinitionError, match="substeps"):
@@ -99,7 +99,7 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
 def test_packed_buffers_give_the_plain_call(maps, point):
     """Packed calls through CasADi's zero-copy buffers: same numbers as a plain call, also
     after the buffers were used for other arguments."""
-    from ccd.plant import FlatCall, Packed
+    from ccd.model.plant import FlatCall, Packed
     x, u, d, p = point
     packed = Packed(maps["lin"])
     packed(x + 1.0, u, d, p)  # stale inputs must not leak into the next call

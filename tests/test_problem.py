@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import ccd
-from ccd.problem import Signal
+from ccd.model.problem import Signal
 
 
 def test_registry_lists_and_builds():

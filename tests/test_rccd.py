@@ -3,7 +3,7 @@ import pytest
 
 import ccd
 from ccd.methods.rccd import Evaluator, RCCDOptions
-from ccd.plant import one_step_map
+from ccd.model.plant import one_step_map
 
 FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
 
@@ -100,7 +100,7 @@ def test_full_certified_rccd_holds_every_draw_within_one_and_a_half_percent(dual
                                                                              olccd_result):
     """Issue (certified rCCD): n = 1000 draws on the nonlinear plant, none violating a state
     bound by more than 1e-3 of its range; objective within 1.5 % above OL CCD (the goal)."""
-    from ccd.reproduce import CERTIFIED
+    from ccd.paper.reproduce import CERTIFIED
     paper = ccd.solve(dual_tank, method="rccd", start=olccd_result, tube="horizon")
     r = ccd.solve(dual_tank, method="rccd", start=paper, **CERTIFIED)
     assert r.status.ok and r.stats["calibration_passed"], r.message

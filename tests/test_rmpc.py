@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 import ccd
 from ccd.control.rmpc import RMPCOptions, RobustMPC
-from ccd.plant import linearize
-from ccd.problem import Problem, Signal
+from ccd.model.plant import linearize
+from ccd.model.problem import Problem, Signal
 
 
 def linear_problem(seed: int, n: int, m: int, nd: int, w: float) -> Problem:

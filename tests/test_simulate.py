@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import ccd
-from ccd.figures import case_study_figure, robustness_figure
+from ccd.paper.figures import case_study_figure, robustness_figure
 
 
 def test_simulate_reproduces_the_ol_design_trajectory(olccd_result):
@@ -76,7 +76,7 @@ def test_figures_are_written_and_non_empty(tmp_path, olccd_result, rccd_small, d
 def test_reproduce_end_to_end_small(tmp_path):
     import json
 
-    from ccd.reproduce import reproduce
+    from ccd.paper.reproduce import reproduce
     summary = reproduce(tmp_path, n_draws=20, max_evals=40, progress=False)
     names = {p.name for p in tmp_path.iterdir()}
     assert {"olccd.h5", "rccd.h5", "rccd_certified.h5", "table1.md", "summary.json"} <= names

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from ccd.control.rmpc import RMPCOptions, RobustMPC
 from ccd.methods.rccd import Evaluator, RCCDOptions
-from ccd.plant import linearize
+from ccd.model.plant import linearize
 from tests.test_rmpc import linear_problem
 
 

@@ -43,8 +43,8 @@ import numpy as np
 from ccd.control import StepOutcome
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
 from ccd.linalg import controllable_decomposition, dlqr, lqr_gain_function
-from ccd.plant import FlatCall, Packed, flat_slices, linearization, linearize, one_step_map
-from ccd.problem import Problem
+from ccd.model.plant import FlatCall, Packed, flat_slices, linearization, linearize, one_step_map
+from ccd.model.problem import Problem
 
 __all__ = ["RMPCOptions", "RobustMPC", "RMPCState"]
 

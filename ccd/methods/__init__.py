@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ccd.errors import ProblemDefinitionError, unknown_name
-from ccd.problem import Problem
+from ccd.model.problem import Problem
 
 __all__ = ["register_method", "method_names", "solve", "make_options"]
 

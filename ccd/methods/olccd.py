@@ -16,8 +16,8 @@ import numpy as np
 
 from ccd.errors import ProblemDefinitionError
 from ccd.methods import finish, register_method
-from ccd.plant import Integrator, one_step_map
-from ccd.problem import Problem
+from ccd.model.plant import Integrator, one_step_map
+from ccd.model.problem import Problem
 from ccd.result import ProblemSummary, Result, Status, provenance
 from ccd.transcription import MultipleShooting
 

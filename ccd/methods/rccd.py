@@ -40,8 +40,8 @@ import numpy as np
 from ccd.control.rmpc import RMPCOptions, RobustMPC
 from ccd.errors import ProblemDefinitionError
 from ccd.methods import finish, register_method
-from ccd.plant import Integrator, one_step_map
-from ccd.problem import Problem
+from ccd.model.plant import Integrator, one_step_map
+from ccd.model.problem import Problem
 from ccd.result import ProblemSummary, Result, Schedule, Status, provenance
 
 log = logging.getLogger("ccd")
@@ -90,7 +90,7 @@ class RCCDOptions:
         Rounds of the back-off calibration (default: 3 with ``tube="mission"``, 0 with
         ``tube="horizon"``, the paper's). After the search, the design is
         deployed on the nonlinear plant under the linear tube's worst-case load sequences
-        (:func:`ccd.robustness.adversarial`); every bound some sequence leaves gets a back-off
+        (:func:`ccd.analysis.robustness.adversarial`); every bound some sequence leaves gets a back-off
         of ``calibrate_safety`` times that excess added to ``backoff``, and the search is
         re-run from the design with ``calibrate_evals`` evaluations, until the check passes or
         the rounds are spent. Meant for ``tube="mission"`` (docs/robust-mpc.md).
@@ -240,7 +240,7 @@ class Evaluator:
             lo = np.array([s.lb for s in problem.disturbances])
             hi = np.array([s.ub for s in problem.disturbances])
             self._vertices = np.clip(self.D[None] + corners[:, None, :], lo, hi)
-            from ccd.robustness import batch_map
+            from ccd.analysis.robustness import batch_map
             self._F_vertices = batch_map(F, len(corners))
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -294,7 +294,7 @@ class Evaluator:
         """Deploy the schedule on the nonlinear plant under the vertices of W."""
         from types import SimpleNamespace
 
-        from ccd.robustness import rollout_many
+        from ccd.analysis.robustness import rollout_many
         design = SimpleNamespace(p=p, x0=x0, u=U, schedule=schedule)
         xs, _ = rollout_many(self.problem, design, self._vertices, Fm=self._F_vertices)
         excess = np.maximum(self.x_lb - xs[:, 1:], xs[:, 1:] - self.x_ub) / self.x_range
@@ -458,7 +458,7 @@ def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float
     """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
     import dataclasses
 
-    from ccd.robustness import adversarial
+    from ccd.analysis.robustness import adversarial
     lo, hi = options.rmpc_options().backoff_arrays(problem)
     names = problem.names("states")
     budget = options.calibrate_evals or max(options.max_evals // 2, 1)

@@ -5,7 +5,7 @@ A problem module defines a factory ``make(**overrides) -> Problem`` and register
     from ccd.problems import register
     register("my_plant", make)
 
-``get(name, **overrides)`` builds a fresh, validated :class:`~ccd.problem.Problem`. Adding a
+``get(name, **overrides)`` builds a fresh, validated :class:`~ccd.model.problem.Problem`. Adding a
 plant is one file: see ``examples/new_plant.py`` and ``docs/adding-a-plant.md``.
 """
 
@@ -15,7 +15,7 @@ import inspect
 from collections.abc import Callable
 
 from ccd.errors import ProblemDefinitionError, unknown_name
-from ccd.problem import Problem
+from ccd.model.problem import Problem
 
 __all__ = ["register", "get", "names", "describe"]
 
@@ -69,7 +69,7 @@ def get(name: str, **overrides) -> Problem:
                 f"problem {name!r} has no override {key!r}; expected one of {sorted(params)}."
             )
     problem = factory(**overrides)
-    return problem.replace(build_options=dict(overrides)) if overrides else problem
+    return problem.replace(build_options=dict(overrides), source=name)
 
 
 def names() -> tuple[str, ...]:

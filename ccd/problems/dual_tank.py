@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccd.problem import Problem, Signal
+from ccd.model.problem import Problem, Signal
 from ccd.problems import register
 
 C_P = 4.18  # kJ/(kg K), water (paper: "we use water as the working fluid")

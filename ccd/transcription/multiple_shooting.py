@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ccd.plant import path_function
-from ccd.problem import Problem
+from ccd.model.plant import path_function
+from ccd.model.problem import Problem
 
 __all__ = ["MultipleShooting", "TranscriptionSolution"]
 
@@ -59,7 +59,7 @@ class MultipleShooting:
     ----------
     problem : Problem
     F : casadi.Function
-        One-step map (``ccd.plant.one_step_map``).
+        One-step map (``ccd.model.plant.one_step_map``).
     profile : array (n_steps, n_d)
         Disturbance profile, fully previewed.
     ipopt_options : dict

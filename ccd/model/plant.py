@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError, unknown_name
-from ccd.problem import Problem, _as_vector
+from ccd.model.problem import Problem, _as_vector
 
 __all__ = ["Integrator", "one_step_map", "linearization", "linearize", "path_function",
            "Linearization", "Packed", "rollout"]

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import ccd
-from ccd.figures import case_study_figure, robustness_figure
+from ccd.paper.figures import case_study_figure, robustness_figure
 from ccd.report import design_table
 from ccd.result import write_text_atomic
 

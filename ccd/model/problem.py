@@ -156,6 +156,10 @@ class Problem:
     build_options : mapping
         The registry overrides this problem was built with (set by ``ccd.problems.get``), so
         that a saved result can rebuild its problem.
+    source : str
+        Where the factory that built this problem is found (set by ``ccd.problems.get``): a
+        registry name (``"dual_tank"``), a file and factory (``"/path/plant.py:make"``) or a
+        module and factory (``"package.module:make"``). Empty for a problem built by hand.
 
     Raises
     ------
@@ -184,6 +188,7 @@ class Problem:
     tie_break: Callable[..., Any] | None = None
     tie_break_weight: float = 1e-4
     build_options: Mapping[str, Any] = field(default_factory=dict)
+    source: str = ""
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:

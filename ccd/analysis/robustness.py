@@ -5,7 +5,7 @@ times (1 to ``max_hold`` samples): half of the draws switch between vertices of 
 disturbance channel independently), half hold uniform values. The same seed gives the same
 draws for every design, so designs are compared on identical loads. The rollouts are batched:
 one call of the mapped one-step map per mission step for all draws at once (RK4; see
-``ccd.plant``), and the rCCD schedule's feedback is applied to all draws with numpy.
+``ccd.model.plant``), and the rCCD schedule's feedback is applied to all draws with numpy.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError
-from ccd.plant import Integrator, one_step_map
-from ccd.problem import Problem
+from ccd.model.plant import Integrator, one_step_map
+from ccd.model.problem import Problem
 from ccd.result import Result
-from ccd.simulate import problem_of
+from ccd.analysis.simulate import problem_of
 
 __all__ = ["robustness", "RobustnessReport", "draw_uncertainty", "rollout_many", "adversarial",
            "AdversarialReport", "tube_generators"]
@@ -246,7 +246,7 @@ def tube_generators(problem: Problem, result: Result, F=None) -> list[np.ndarray
     deviation of x_k caused by a unit-scaled load w_j (j < k) through Phi_j = A_j + B_j K_j at
     the schedule's linearisation points (K = 0 and the stored inputs for an OL design).
     """
-    from ccd.plant import Packed, linearization, linearize
+    from ccd.model.plant import Packed, linearization, linearize
     lin_fn = Packed(linearization(problem, F or one_step_map(problem)))
     r_w = 0.5 * (problem.w_ub - problem.w_lb)
     s = result.schedule

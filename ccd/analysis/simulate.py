@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError
-from ccd.plant import one_step_map, path_function
-from ccd.problem import Problem
+from ccd.model.plant import one_step_map, path_function
+from ccd.model.problem import Problem
 from ccd.result import Result
 
 __all__ = ["simulate", "Simulation", "ConstraintReport", "problem_of", "disturbance_of"]
@@ -23,7 +23,7 @@ __all__ = ["simulate", "Simulation", "ConstraintReport", "problem_of", "disturba
 def problem_of(result: Result) -> Problem:
     """Rebuild the problem a result was computed for (registry name and stored overrides)."""
     from ccd import problems
-    return problems.get(result.problem.name, **result.problem.options)
+    return problems.get(result.problem.source or result.problem.name, **result.problem.options)
 
 
 def disturbance_of(problem: Problem, result: Result, disturbance) -> tuple[np.ndarray, str]:

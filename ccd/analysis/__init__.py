@@ -1,0 +1,1 @@
+"""Analysis of a saved design: deployment, robustness certificate, adversarial check."""

@@ -1,0 +1,1 @@
+"""The plant model: problem description and the sampled plant every consumer uses."""
