@@ -15,6 +15,10 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from ccd import problems
+from ccd.analysis.adversarial import adversarial
+from ccd.analysis.robustness import robustness
+from ccd.analysis.simulate import simulate
+from ccd.control import register_controller
 from ccd.errors import (
     CCDError,
     NotStabilizableError,
@@ -24,12 +28,13 @@ from ccd.errors import (
 )
 from ccd.methods import method_names, solve
 from ccd.model.problem import Problem, Signal
+from ccd.plot import plot
 from ccd.result import Result, Schedule, Status, load
-from ccd.analysis.robustness import adversarial, robustness
-from ccd.analysis.simulate import simulate
+from ccd.search import register_search
 
 __all__ = [
     "__version__", "solve", "load", "simulate", "robustness", "adversarial", "method_names",
+    "plot", "register_controller", "register_search",
     "problems", "Problem", "Signal", "Result",
     "Schedule", "Status", "CCDError", "ProblemDefinitionError", "UnknownNameError",
     "SolverFailure", "NotStabilizableError",

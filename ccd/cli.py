@@ -1,11 +1,15 @@
 """The ``ccd`` command.
 
-    ccd problems                                  list the registered problems
+    ccd problems                                  list the problems (registry, entry points)
     ccd solve PROBLEM --method olccd --out FILE   co-design and save (prints Table 1 layout)
     ccd show FILE                                 print a saved design
     ccd simulate FILE --profile NAME              deploy a design, print its constraint report
     ccd certify FILE [--draws N]                  robustness draws and the adversarial check
+    ccd plot FILE... [--profile NAME] [--out PNG] every state, input and disturbance
     ccd reproduce --out DIR                       the paper's reproduction (make run)
+
+PROBLEM is a registered name, an entry point of the group ``ccd.problems``, a file and its
+factory (``path/to/plant.py:make``) or a module and its factory (``package.module:make``).
 
 Errors print one line and exit with status 2 (1 for a failed solve); ``--debug`` shows the
 traceback.
@@ -44,7 +48,11 @@ def _options(pairs: list[str]) -> dict:
 def _cmd_problems(args) -> int:
     from ccd import problems
     for name in problems.names():
-        print(f"{name:16s} {problems.describe(name)}")
+        try:
+            text = problems.describe(name)
+        except CCDError as exc:  # a broken installed plant must not hide the others
+            text = f"(cannot be built: {exc})"
+        print(f"{name:16s} {text}")
     return 0
 
 
@@ -107,6 +115,17 @@ def _cmd_certify(args) -> int:
     return 0 if ok else 1
 
 
+def _cmd_plot(args) -> int:
+    import ccd
+    results = [ccd.load(f) for f in args.files]
+    stems = [Path(f).stem for f in args.files]
+    labels = stems if len(set(stems)) == len(stems) else [str(f) for f in args.files]
+    out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
+    ccd.plot(results, profile=args.profile, out=out, labels=labels)
+    print(f"wrote {out}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from ccd.paper.reproduce import reproduce
     summary = reproduce(Path(args.out), n_draws=args.draws, workers=args.workers,
@@ -129,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("problems", help="list registered problems").set_defaults(func=_cmd_problems)
 
     p = sub.add_parser("solve", help="co-design a problem")
-    p.add_argument("problem")
+    p.add_argument("problem", help="registered name, entry point, FILE.py:FACTORY or "
+                   "module:FACTORY")
     p.add_argument("--method", default="rccd", help="olccd or rccd (default rccd)")
     p.add_argument("--out", help="HDF5 file to write")
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
@@ -156,6 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
     p.set_defaults(func=_cmd_certify)
+
+    p = sub.add_parser("plot", help="plot the states, inputs and disturbances of designs")
+    p.add_argument("files", nargs="+", metavar="FILE", help="saved designs, overlaid")
+    p.add_argument("--profile", default=None,
+                   help="deploy on this profile first (default: the designs' own trajectories)")
+    p.add_argument("--out", help="PNG to write (default: the first FILE with suffix .png)")
+    p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("reproduce", help="reproduce the paper: Table 1, case studies, figures")
     p.add_argument("--out", default="results")

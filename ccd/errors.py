@@ -25,6 +25,10 @@ class UnknownNameError(CCDError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class UnknownOptionError(UnknownNameError, TypeError):
+    """An option name is not known (a TypeError too, like an unknown keyword argument)."""
+
+
 class SolverFailure(CCDError, RuntimeError):
     """A numerical solver did not succeed (raised only with ``on_failure="raise"``)."""
 
@@ -54,4 +58,5 @@ def unknown_name(kind: str, name: str, known: Iterable[str]) -> UnknownNameError
     close = difflib.get_close_matches(str(name), known, n=1)
     hint = f" Did you mean '{close[0]}'?" if close else ""
     listing = ", ".join(repr(k) for k in known) or "(none)"
-    return UnknownNameError(f"unknown {kind} {name!r}; expected one of {listing}.{hint}")
+    cls = UnknownOptionError if kind == "option" else UnknownNameError
+    return cls(f"unknown {kind} {name!r}; expected one of {listing}.{hint}")

@@ -18,13 +18,16 @@ from typing import Any
 import h5py
 import numpy as np
 
+from ccd.control.policy import AffineSchedule, OpenLoop, Policy, policy_from_arrays
 from ccd.errors import CCDError, ProblemDefinitionError
 from ccd.model.problem import Problem
 
-__all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION",
+           "core_stats", "CORE_STATS"]
 
 FORMAT = "ccd-design"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READS = (1, 2)  # format versions load() reads
 
 
 class Status(enum.Enum):
@@ -101,24 +104,7 @@ class ProblemSummary:
         )
 
 
-@dataclass(frozen=True)
-class Schedule:
-    """rCCD output: per-step feedforward and feedback, deployed without optimisation.
-
-    ``u_k = clip(c_k + K_k (x_k - x_e_k) + u_e_k, u_lb, u_ub)`` (Alg. 1, line 17).
-    Arrays: c (n_steps, n_u), K (n_steps, n_u, n_x) full-state gains, x_e (n_steps, n_x),
-    u_e (n_steps, n_u).
-    """
-
-    c: np.ndarray
-    K: np.ndarray
-    x_e: np.ndarray
-    u_e: np.ndarray
-
-    def input(self, k: int, x: np.ndarray, u_lb: np.ndarray, u_ub: np.ndarray) -> np.ndarray:
-        """Return the deployed input at step k for the measured state x."""
-        u = self.c[k] + self.K[k] @ (np.asarray(x) - self.x_e[k]) + self.u_e[k]
-        return np.clip(u, u_lb, u_ub)
+Schedule = AffineSchedule  # the name of earlier versions
 
 
 @dataclass(frozen=True)
@@ -139,10 +125,12 @@ class Result:
         Trajectory the design was computed for: t (n_steps+1), x (n_steps+1, n_x),
         u (n_steps, n_u), d (n_steps, n_d).
     problem : ProblemSummary
-    schedule : Schedule or None
-        rCCD only.
+    policy : Policy or None
+        What the design runs online (``ccd.control.policy``): an affine schedule (rCCD) or the
+        open-loop input sequence (OL CCD); None when the method found no deployable design.
     stats : dict
-        Solver statistics (JSON-serialisable values).
+        Solver statistics (JSON-serialisable values); its core keys (:data:`CORE_STATS`) are
+        the same for every method.
     provenance : dict
         Versions and time of creation.
     """
@@ -159,9 +147,14 @@ class Result:
     u: np.ndarray
     d: np.ndarray
     problem: ProblemSummary
-    schedule: Schedule | None = None
+    policy: Policy | None = None
     stats: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
+
+    @property
+    def schedule(self) -> AffineSchedule | None:
+        """The affine schedule when the policy is one (rCCD), else None."""
+        return self.policy if isinstance(self.policy, AffineSchedule) else None
 
     @property
     def design(self) -> dict[str, float]:
@@ -193,6 +186,25 @@ class Result:
             Path(tmp).unlink(missing_ok=True)
             raise
         return path
+
+
+CORE_STATS = {
+    "evaluations": "int: evaluations of the method's blackbox (rCCD) or IPOPT iterations",
+    "t_total_s": "float: wall time of the solve (s)",
+    "stop_reason": "str: the solver's or search's own words on why it stopped",
+    "trace": "list of [evaluations, seconds, best objective]: each improvement",
+    "options": "dict: the options as run (nested; defaults resolved)",
+}
+
+
+def core_stats(*, evaluations: int, t_total_s: float, stop_reason: str, trace: list,
+               options: dict) -> dict:
+    """The typed core of every result's stats (:data:`CORE_STATS`), checked."""
+    out = {"evaluations": int(evaluations), "t_total_s": float(t_total_s),
+           "stop_reason": str(stop_reason),
+           "trace": [[int(t[0]), float(t[1]), float(t[2])] for t in trace],
+           "options": dict(options)}
+    return out
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
@@ -241,6 +253,7 @@ def _write(f: h5py.File, r: Result) -> None:
         "problem": r.problem.name, "objective": float(r.objective), "status": r.status.value,
         "message": r.message, "ccd_version": __version__,
         "stats_json": json.dumps(r.stats, default=_json_default),
+        "options_json": json.dumps(r.stats.get("options", {}), default=_json_default),
         "provenance_json": json.dumps(r.provenance, default=_json_default),
     })
     s = r.problem
@@ -262,10 +275,11 @@ def _write(f: h5py.File, r: Result) -> None:
     g = f.create_group("trajectory")
     for key in ("t", "x", "u", "d"):
         g.create_dataset(key, data=np.asarray(getattr(r, key), float))
-    if r.schedule is not None:
-        g = f.create_group("schedule")
-        for key in ("c", "K", "x_e", "u_e"):
-            g.create_dataset(key, data=np.asarray(getattr(r.schedule, key), float))
+    if r.policy is not None:
+        g = f.create_group("policy")
+        g.attrs["kind"] = r.policy.kind
+        for key, value in r.policy.arrays().items():
+            g.create_dataset(key, data=value)
 
 
 def _json_default(obj: Any) -> Any:
@@ -279,12 +293,13 @@ def _json_default(obj: Any) -> Any:
 
 
 def load(path: str | os.PathLike) -> Result:
-    """Read a result written by :meth:`Result.save`.
+    """Read a result written by :meth:`Result.save` (format versions 1 and 2).
 
     Raises
     ------
     CCDError
-        If the file is not a ccd design file or has an unsupported format version.
+        If the file is not a ccd design file, has an unsupported format version, or misses
+        or garbles a field (the message names it).
     FileNotFoundError
         If the file does not exist.
     """
@@ -300,40 +315,58 @@ def load(path: str | os.PathLike) -> Result:
             raise CCDError(
                 f"{str(path)!r} has format {f.attrs.get('format')!r}; expected {FORMAT!r}."
             )
-        version = int(f.attrs.get("format_version", -1))
-        if version != FORMAT_VERSION:
-            raise CCDError(
-                f"{str(path)!r} has format_version {version}; this ccd reads {FORMAT_VERSION}."
-            )
-        g = f["problem"]
-        strs = {}
-        for grp in _NAME_GROUPS:
-            for kind in ("names", "units"):
-                strs[f"{grp}_{kind}"] = tuple(v.decode() if isinstance(v, bytes) else str(v)
-                                              for v in g[f"{grp}_{kind}"][()])
-        path_names = tuple(v.decode() if isinstance(v, bytes) else str(v)
-                           for v in g["path_names"][()])
-        const_names = [v.decode() if isinstance(v, bytes) else str(v)
-                       for v in g.attrs["constants"]]
-        summary = ProblemSummary(
-            name=str(f.attrs["problem"]), options=json.loads(g.attrs["options_json"]),
-            dt=float(g.attrs["dt"]), n_steps=int(g.attrs["n_steps"]),
-            constants={k: float(g.attrs[k]) for k in const_names}, path_names=path_names,
-            **strs, **{k: g[k][()] for k in _SUMMARY_ARRAYS},
-            source=str(g.attrs.get("source", "")),
-        )
-        schedule = None
-        if "schedule" in f:
-            schedule = Schedule(**{k: f["schedule"][k][()] for k in ("c", "K", "x_e", "u_e")})
-        return Result(
-            method=str(f.attrs["method"]), status=Status(str(f.attrs["status"])),
-            message=str(f.attrs["message"]), objective=float(f.attrs["objective"]),
-            **{k: f["design"][k][()] for k in ("p", "x0", "u0")},
-            **{k: f["trajectory"][k][()] for k in ("t", "x", "u", "d")},
-            problem=summary, schedule=schedule,
-            stats=json.loads(f.attrs["stats_json"]),
-            provenance=json.loads(f.attrs["provenance_json"]),
-        )
+        try:
+            version = int(f.attrs.get("format_version", -1))
+        except (TypeError, ValueError):
+            version = -1
+        if version not in READS:
+            raise CCDError(f"{str(path)!r} has format_version "
+                           f"{f.attrs.get('format_version')!r}; this ccd reads {READS}.")
+        try:
+            return _read(f, version)
+        except CCDError:
+            raise
+        except (KeyError, ValueError, TypeError, IndexError, json.JSONDecodeError) as exc:
+            raise CCDError(f"{str(path)!r} is not a valid ccd design file: "
+                           f"{type(exc).__name__}: {exc}") from exc
+
+
+def _strings(values) -> tuple[str, ...]:
+    return tuple(v.decode() if isinstance(v, bytes) else str(v) for v in values)
+
+
+def _read(f: h5py.File, version: int) -> Result:
+    g = f["problem"]
+    strs = {f"{grp}_{kind}": _strings(g[f"{grp}_{kind}"][()])
+            for grp in _NAME_GROUPS for kind in ("names", "units")}
+    const_names = _strings(g.attrs["constants"])
+    summary = ProblemSummary(
+        name=str(f.attrs["problem"]), options=json.loads(g.attrs["options_json"]),
+        dt=float(g.attrs["dt"]), n_steps=int(g.attrs["n_steps"]),
+        constants={k: float(g.attrs[k]) for k in const_names},
+        path_names=_strings(g["path_names"][()]),
+        **strs, **{k: g[k][()] for k in _SUMMARY_ARRAYS},
+        source=str(g.attrs.get("source", "")),
+    )
+    method = str(f.attrs["method"])
+    traj = {k: f["trajectory"][k][()] for k in ("t", "x", "u", "d")}
+    policy = None
+    if version >= 2:
+        if "policy" in f:
+            g = f["policy"]
+            policy = policy_from_arrays(str(g.attrs["kind"]), {k: g[k][()] for k in g})
+    elif "schedule" in f:  # version 1: an rCCD schedule, or an open-loop OL CCD design
+        policy = AffineSchedule(**{k: f["schedule"][k][()] for k in AffineSchedule.FIELDS})
+    elif method == "olccd":
+        policy = OpenLoop(np.asarray(traj["u"], float))
+    return Result(
+        method=method, status=Status(str(f.attrs["status"])),
+        message=str(f.attrs["message"]), objective=float(f.attrs["objective"]),
+        **{k: f["design"][k][()] for k in ("p", "x0", "u0")}, **traj,
+        problem=summary, policy=policy,
+        stats=json.loads(f.attrs["stats_json"]),
+        provenance=json.loads(f.attrs["provenance_json"]),
+    )
 
 
 def results_equal(a: Result, b: Result) -> bool:
@@ -348,7 +381,7 @@ def results_equal(a: Result, b: Result) -> bool:
 def _equal(a: Any, b: Any) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.array_equal(np.asarray(a), np.asarray(b))
-    if isinstance(a, ProblemSummary | Schedule):
+    if isinstance(a, ProblemSummary | AffineSchedule | OpenLoop):
         return type(a) is type(b) and all(
             _equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
     if isinstance(a, tuple | list) and isinstance(b, tuple | list):

@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 
 import ccd
-from ccd.report import design_table
 from ccd.paper.reproduce import CERTIFIED  # tube="mission" and its weights (docs/scenario.md)
+from ccd.report import design_table
 
 quick = "--quick" in sys.argv
 out = Path("results/example")

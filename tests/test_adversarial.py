@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import ccd
+from ccd.analysis.adversarial import adversarial, tube_generators
 from ccd.errors import ProblemDefinitionError
-from ccd.methods.rccd import Evaluator, RCCDOptions
-from ccd.analysis.robustness import adversarial, tube_generators
+from ccd.methods.evaluation import Evaluator
+from ccd.methods.rccd import RCCDOptions
 from tests.test_rmpc import linear_problem
 
 
@@ -18,12 +19,12 @@ def design(problem, options, z):
     assert ev.feasible, ev.reason
     p, x0, u0 = np.split(np.asarray(z, float), [problem.n_p, problem.n_p + problem.n_x])
     return SimpleNamespace(p=p, x0=x0, u0=u0, x=ev.x, u=ev.u, d=problem.d_nominal,
-                           schedule=ev.schedule)
+                           policy=ev.schedule, schedule=ev.schedule)
 
 
 def test_on_a_linear_plant_the_sequences_reach_the_tube_exactly():
     pr = linear_problem(11, 3, 2, 2, 0.03)
-    r = design(pr, RCCDOptions(horizon=3, tube="mission", compile=False),
+    r = design(pr, RCCDOptions.of(horizon=3, tube="mission", compile=False),
                np.zeros(pr.n_p + pr.n_x + pr.n_u) + np.r_[0.5, 0, 0, 0, 0, 0])
     rep = adversarial(r, problem=pr)
     assert rep.n_sequences == 2 * pr.n_x * pr.n_steps
@@ -35,7 +36,7 @@ def test_on_a_linear_plant_the_sequences_reach_the_tube_exactly():
 
 def test_tube_generators_give_the_deployed_linear_deviation():
     pr = linear_problem(4, 2, 1, 1, 0.05)
-    r = design(pr, RCCDOptions(horizon=2, tube="mission", compile=False),
+    r = design(pr, RCCDOptions.of(horizon=2, tube="mission", compile=False),
                np.r_[0.5, 0.0, 0.0, 0.0])
     G = tube_generators(pr, r)
     rng = np.random.default_rng(1)
@@ -59,14 +60,14 @@ def test_dual_tank_paper_design_fails_where_its_horizon_tube_stops(rccd_small):
                                           ("calibrate_evals", 0), ("calibrate_safety", 0.5)])
 def test_calibration_options_are_checked(field, value):
     with pytest.raises(ProblemDefinitionError, match=field):
-        RCCDOptions(**{field: value})
+        RCCDOptions.of(**{field: value})
 
 
 def test_backoff_is_checked(dual_tank):
     with pytest.raises(ProblemDefinitionError, match="backoff"):
-        RCCDOptions(backoff={"T_h": -1.0})
+        RCCDOptions.of(backoff={"T_h": -1.0})
     with pytest.raises(ccd.UnknownNameError, match="T_hh"):
-        Evaluator(dual_tank, RCCDOptions(backoff={"T_hh": 0.1}))
+        Evaluator(dual_tank, RCCDOptions.of(backoff={"T_hh": 0.1}))
 
 
 # the reproduction's earlier certified design (25x temperature weights): its linear tube
@@ -117,8 +118,9 @@ def test_ctrl_c_during_a_back_off_round_keeps_that_rounds_design(dual_tank, monk
     calls = []
 
     def search(problem, options, label="rccd"):
-        r = real(problem, dataclasses.replace(options, max_evals=8))
-        calls.append(options.backoff)
+        r = real(problem, dataclasses.replace(
+            options, search=dataclasses.replace(options.search, max_evals=8)))
+        calls.append(options.controller.backoff)
         if len(calls) == 1:
             return r
         return dataclasses.replace(r, status=ccd.Status.INTERRUPTED)  # Ctrl-C in round 1

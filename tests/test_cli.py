@@ -44,3 +44,29 @@ def test_certify_reports_draws_and_the_adversarial_check(tmp_path, capsys, olccd
     out = capsys.readouterr().out
     assert "/50 draws" in out and "1000 worst-case load sequences" in out
     assert "T_h lower: out by" in out
+
+
+def test_options_keep_dotted_keys_and_parse_json():
+    from ccd.cli import _options
+    assert _options(["controller.horizon=5", "tube=\"mission\"", "lqr_r={\"m_f\": 100}",
+                     "name=plain"]) == {"controller.horizon": 5, "tube": "mission",
+                                        "lqr_r": {"m_f": 100}, "name": "plain"}
+
+
+def test_dotted_option_reaches_solve_unchanged(monkeypatch, capsys):
+    seen = {}
+
+    def fake_solve(problem, method, **options):
+        seen.update(options)
+        raise ccd.CCDError("stop here")
+
+    monkeypatch.setattr(ccd, "solve", fake_solve)
+    assert main(["solve", "dual_tank", "--method", "olccd", "-o", "controller.horizon=5"]) == 2
+    assert seen == {"controller.horizon": 5} and "stop here" in capsys.readouterr().err
+
+
+def test_plot_writes_next_to_the_first_file(tmp_path, capsys, olccd_result):
+    path = olccd_result.save(tmp_path / "ol.h5")
+    assert main(["plot", str(path)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {tmp_path / 'ol.png'}"
+    assert (tmp_path / "ol.png").stat().st_size > 20_000

@@ -70,7 +70,7 @@ def test_unknown_integrator_is_named():
     import pytest
 
     from ccd.model.plant import Integrator
-    with pytest.raises(ccd.UnknownNameError, match="cvode.*Did you mean 'cvodes'"):
+    with pytest.raises(ccd.ProblemDefinitionError, match="cvode.*Did you mean 'cvodes'"):
         Integrator("cvode")
     with pytest.raises(ccd.ProblemDefinitionError, match="substeps"):
         Integrator("rk4", 0)

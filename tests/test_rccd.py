@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 import ccd
-from ccd.methods.rccd import Evaluator, RCCDOptions
+from ccd.methods.evaluation import Evaluator
+from ccd.methods.rccd import RCCDOptions
 from ccd.model.plant import one_step_map
 
 FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
@@ -22,7 +23,7 @@ def replay(problem, result):
 
 
 def test_evaluation_is_feasible_and_records_a_consistent_schedule(dual_tank):
-    ev = Evaluator(dual_tank, RCCDOptions())
+    ev = Evaluator(dual_tank, RCCDOptions.of())
     run = ev.evaluate(FEASIBLE, record=True)
     assert run.feasible and run.k_fail == dual_tank.n_steps
     s = run.schedule
@@ -33,7 +34,7 @@ def test_evaluation_is_feasible_and_records_a_consistent_schedule(dual_tank):
 
 
 def test_infeasible_evaluation_is_graded(dual_tank):
-    ev = Evaluator(dual_tank, RCCDOptions())
+    ev = Evaluator(dual_tank, RCCDOptions.of())
     z = FEASIBLE.copy()
     z[4] = 0.2  # too little reservoir fluid for the mission
     run = ev.evaluate(z)
@@ -123,28 +124,36 @@ def test_verify_deploys_the_schedule_under_the_vertices_of_W(dual_tank):
     """The paper-faithful loop rides its bounds: deployed under a constant vertex of W it
     leaves them, which verify=True reports as a graded violation."""
     z = FEASIBLE
-    plain = Evaluator(dual_tank, RCCDOptions()).evaluate(z)
-    checked = Evaluator(dual_tank, RCCDOptions(verify=True)).evaluate(z)
+    plain = Evaluator(dual_tank, RCCDOptions.of()).evaluate(z)
+    checked = Evaluator(dual_tank, RCCDOptions.of(verify=True)).evaluate(z)
     assert plain.feasible
     assert not checked.feasible and checked.violation > 1e-3
     assert "vertex of W" in checked.reason
     assert checked.objective == plain.objective
 
 
-def test_ctrl_c_from_nomad_keeps_the_best_design(dual_tank):
-    """NOMAD catches SIGINT itself and stops with "Ctrl-C" in its stop reason: the result is
-    the best feasible design so far, with status interrupted."""
-    import time
+def test_an_interrupted_search_keeps_the_best_design(dual_tank):
+    """A search that reports an interruption (NOMAD's own Ctrl-C handler does, with "Ctrl-C"
+    in its stop reason): the result is the best feasible design so far, status interrupted."""
+    from dataclasses import dataclass
 
-    from ccd.methods.rccd import _finish, _Search
-    options = RCCDOptions(workers=1)
-    ev = Evaluator(dual_tank, options)
-    search = _Search(ev, options, None, binary=False)
-    f = ev.evaluate(FEASIBLE).design_objective
-    search.history.append((FEASIBLE, f, 0.0, dual_tank.n_steps, ""))
-    search.best = (FEASIBLE, f)
-    out = {"run_flag": -5, "stop_reason": "Ctrl-C (Base) No more points to evaluate"}
-    r = _finish(dual_tank, options, ev, out, search, time.perf_counter(), {}, None)
+    from ccd.search import SearchOptions, SearchOutcome, register_search
+
+    @dataclass(frozen=True)
+    class StopOptions(SearchOptions):
+        pass
+
+    class StopAfterStart:
+        def __init__(self, options):
+            self.options = options
+
+        def minimize(self, evaluate_block, start, lb, ub, budget, seed, **kind):
+            evaluate_block([start])
+            return SearchOutcome("Ctrl-C (Base) No more points to evaluate", False, True)
+
+    register_search("stop_after_start", StopAfterStart, StopOptions, replace=True)
+    r = ccd.solve(dual_tank, method="rccd", start=FEASIBLE, search="stop_after_start",
+                  workers=1)
     assert r.status is ccd.Status.INTERRUPTED and r.status.ok
     assert np.array_equal(np.concatenate([r.p, r.x0, r.u0]), FEASIBLE)
-    assert r.schedule is not None
+    assert r.schedule is not None and r.stats["evaluations"] == 1

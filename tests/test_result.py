@@ -16,7 +16,7 @@ def test_save_load_round_trip(tmp_path, olccd_result):
 def test_file_layout_is_documented_one(tmp_path, olccd_result):
     path = olccd_result.save(tmp_path / "ol.h5")
     with h5py.File(path) as f:
-        assert f.attrs["format"] == "ccd-design" and f.attrs["format_version"] == 1
+        assert f.attrs["format"] == "ccd-design" and f.attrs["format_version"] == 2
         assert f.attrs["method"] == "olccd" and f.attrs["problem"] == "dual_tank"
         for key in ("objective", "status", "ccd_version"):
             assert key in f.attrs
@@ -29,6 +29,34 @@ def test_file_layout_is_documented_one(tmp_path, olccd_result):
         assert f["trajectory/t"].shape == (101,) and f["trajectory/x"].shape == (101, 5)
         assert f["trajectory/u"].shape == (100, 2) and f["trajectory/d"].shape == (100, 3)
         assert "schedule" not in f
+        assert f["policy"].attrs["kind"] == "open_loop" and f["policy/u"].shape == (100, 2)
+        import json
+        options = json.loads(f.attrs["options_json"])
+        assert options["discretisation"]["method"] == "rk4" and options["max_iter"] == 3000
+
+
+DATA = __import__("pathlib").Path(__file__).parent / "data"
+
+
+def test_version_1_files_written_by_the_previous_format_still_load():
+    """tests/data holds an OL CCD and an rCCD design saved by ccd with format_version 1."""
+    ol = ccd.load(DATA / "v1_olccd.h5")
+    assert ol.method == "olccd" and ol.policy.kind == "open_loop"
+    assert np.array_equal(ol.policy.u, ol.u) and abs(ol.objective - 2.8123) < 1e-4
+    rc = ccd.load(DATA / "v1_rccd.h5")
+    assert rc.policy.kind == "affine" and rc.schedule.K.shape == (100, 2, 5)
+    # a version-1 design deploys as it did: the schedule replays its own design run
+    sim = ccd.simulate(rc, integrator="rk4")
+    assert np.allclose(sim.x, rc.x, atol=1e-8) and sim.report.ok
+
+
+def test_version_2_round_trip_keeps_the_policy(tmp_path):
+    rc = ccd.load(DATA / "v1_rccd.h5")
+    back = ccd.load(rc.save(tmp_path / "r.h5"))
+    assert results_equal(back, rc)
+    with h5py.File(tmp_path / "r.h5") as f:
+        assert f.attrs["format_version"] == 2 and f["policy"].attrs["kind"] == "affine"
+        assert set(f["policy"]) == {"c", "K", "x_e", "u_e"} and "schedule" not in f
 
 
 def test_failed_save_leaves_no_file(tmp_path, olccd_result, monkeypatch):

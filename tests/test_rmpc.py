@@ -118,7 +118,7 @@ def test_margin_is_the_lp_maximum_per_row(seed):
     mpc = RobustMPC(pr, RMPCOptions(horizon=3))
     x, u = np.full(3, 0.1), np.zeros(2)
     lin = linearize(mpc.lin, x, u, pr.d_nominal[0], np.array([0.5]))
-    K, _ = mpc.gain(lin)
+    K = mpc.gain(lin)[0]
     Zc, z0, Zw, Ze, Zu = mpc.row_maps(lin, K, pr.d_nominal[:3], x, u, pr.d_nominal[0])
     bounds = list(zip(np.tile(pr.w_lb, 3), np.tile(pr.w_ub, 3), strict=True))
     margin = np.abs(Zw) @ np.tile(mpc.w_r, 3) + Zw @ np.tile(mpc.w_c, 3)
@@ -142,8 +142,9 @@ def test_zero_uncertainty_gives_the_nominal_mpc():
 @pytest.fixture(scope="module")
 def tank_states(dual_tank):
     """A few (x, u_prev) points along a feasible design run of the dual tank."""
-    from ccd.methods.rccd import Evaluator, RCCDOptions
-    ev = Evaluator(dual_tank, RCCDOptions())
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    ev = Evaluator(dual_tank, RCCDOptions.of())
     z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
     run = ev.evaluate(z, record=True)
     assert run.feasible, run.reason
@@ -186,7 +187,7 @@ def test_gain_has_zeros_on_the_uncontrollable_direction(dual_tank, tank_states):
 def test_bad_options_are_named():
     with pytest.raises(ccd.ProblemDefinitionError, match="horizon"):
         RMPCOptions(horizon=0)
-    with pytest.raises(ccd.UnknownNameError, match="Did you mean 'qpoases'"):
+    with pytest.raises(ccd.ProblemDefinitionError, match="Did you mean 'qpoases'"):
         RMPCOptions(solver="qpoase")
     with pytest.raises(ccd.UnknownNameError, match="lqr_q signal 'T_x'"):
         RobustMPC(ccd.problems.get("dual_tank"), RMPCOptions(lqr_q={"T_x": 1.0}))
@@ -209,10 +210,8 @@ def test_reused_decomposition_gives_the_gain_of_a_fresh_one(data):
     second = data.draw(dual_tank_points(pr))
     lin1 = linearize(mpc.lin, *first)
     lin2 = linearize(mpc.lin, *second)
-    mpc._decomposition = None
-    mpc.gain(lin1)
-    kept = mpc._decomposition
-    K, nc = mpc.gain(lin2)  # the decomposition of the first point, if it still holds
+    _, _, kept = mpc.gain(lin1)
+    K, nc, used = mpc.gain(lin2, kept)  # the first point's decomposition, if it still holds
     dec = ccd.linalg.controllable_decomposition(lin2.A, lin2.B, mpc.x_range, mpc.u_range)
     assert nc == dec.n_controllable
     A_cc, _, _, B_c = dec.blocks(lin2.A, lin2.B)
@@ -221,7 +220,7 @@ def test_reused_decomposition_gives_the_gain_of_a_fresh_one(data):
     K_ref = -K_c @ dec.T_inv[:nc]
     assert np.max(np.abs(K - K_ref)) <= 1e-7 * (1 + np.max(np.abs(K_ref)))
     if nc == kept.n_controllable == 4:  # the total mass is uncontrollable everywhere
-        assert mpc._decomposition is kept
+        assert used is kept
 
 
 def test_backoff_tightens_only_its_state_rows_and_the_step_respects_it():

@@ -7,7 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ccd.control.rmpc import RMPCOptions, RobustMPC
-from ccd.methods.rccd import Evaluator, RCCDOptions
+from ccd.methods.evaluation import Evaluator
+from ccd.methods.rccd import RCCDOptions
 from ccd.model.plant import linearize
 from tests.test_rmpc import linear_problem
 
@@ -25,13 +26,13 @@ def design_run(mpc, problem, x0, u0, p, steps):
         lin = linearize(mpc.lin, x, u, preview[0], p)
         models.append((lin.A, lin.B, lin.E, out.K))
         states.append(state)
-        x = np.array(mpc.F(x, out.u, problem.d_nominal[k], p)).ravel()
+        x = np.array(mpc.plant.F(x, out.u, problem.d_nominal[k], p)).ravel()
         u = out.u
     return models, states, None
 
 
 def support(state, a):
-    return a @ state.center + np.sum(np.abs(a @ state.G))
+    return a @ state.tube.center + np.sum(np.abs(a @ state.tube.G))
 
 
 @settings(max_examples=12, deadline=None)
@@ -92,7 +93,7 @@ def test_sampled_rollouts_never_leave_the_tube():
 
 
 def test_total_mass_tube_grows_by_tau_times_exit_flow_half_width(dual_tank):
-    ev = Evaluator(dual_tank, RCCDOptions(tube="mission"))
+    ev = Evaluator(dual_tank, RCCDOptions.of(tube="mission"))
     mpc = ev.controller
     # a generous design, robustly feasible over the whole mission with the mission tube
     z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
@@ -102,18 +103,18 @@ def test_total_mass_tube_grows_by_tau_times_exit_flow_half_width(dual_tank):
     v = np.array([1.0, 1.0, 0, 0, 0])
     half_width = 0.5 * (dual_tank.w_ub[2] - dual_tank.w_lb[2])
     for k in range(1, len(states)):
-        assert abs(np.sum(np.abs(v @ states[k].G)) - k * dual_tank.dt * half_width) < 1e-12
+        assert abs(np.sum(np.abs(v @ states[k].tube.G)) - k * dual_tank.dt * half_width) < 1e-12
 
 
 def test_horizon_tube_keeps_no_generators(dual_tank):
     mpc = RobustMPC(dual_tank, RMPCOptions(tube="horizon"))
-    assert mpc.initial_state(None, None, None).G is None
+    assert mpc.initial_state(None, None, None).tube is None
 
 
 def test_certified_evaluation_is_stricter_than_the_paper(dual_tank):
     """The same design: every step the certified loop accepts, the paper's loop accepts."""
     z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
-    paper = Evaluator(dual_tank, RCCDOptions()).evaluate(z)
-    certified = Evaluator(dual_tank, RCCDOptions(tube="mission")).evaluate(z)
+    paper = Evaluator(dual_tank, RCCDOptions.of()).evaluate(z)
+    certified = Evaluator(dual_tank, RCCDOptions.of(tube="mission")).evaluate(z)
     assert paper.feasible
     assert certified.k_fail <= paper.k_fail

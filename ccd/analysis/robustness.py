@@ -15,14 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ccd.analysis.simulate import problem_of
 from ccd.errors import ProblemDefinitionError
-from ccd.model.plant import Integrator, one_step_map
+from ccd.model.plant import Discretisation, one_step_map
 from ccd.model.problem import Problem
 from ccd.result import Result
-from ccd.analysis.simulate import problem_of
 
-__all__ = ["robustness", "RobustnessReport", "draw_uncertainty", "rollout_many", "adversarial",
-           "AdversarialReport", "tube_generators"]
+__all__ = ["robustness", "RobustnessReport", "draw_uncertainty", "rollout_many",
+           "rollout_policy", "deployed_policy", "batch_map", "state_excess", "state_ranges", "loads"]
 
 
 def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
@@ -56,19 +56,19 @@ def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
     return w, kind
 
 
-def _loads(problem: Problem, D: np.ndarray) -> np.ndarray:
+def loads(problem: Problem, D: np.ndarray) -> np.ndarray:
     """Profiles clipped to the disturbances' physical ranges (e.g. Q_h >= 0), which win over W."""
     lo = np.array([s.lb for s in problem.disturbances])
     hi = np.array([s.ub for s in problem.disturbances])
     return np.clip(D, lo, hi)
 
 
-def _state_ranges(problem: Problem) -> np.ndarray:
+def state_ranges(problem: Problem) -> np.ndarray:
     x_lb, x_ub = problem.lb("states"), problem.ub("states")
     return np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
 
 
-def _state_excess(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def state_excess(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How far rollouts x (n, n_steps + 1, n_x) go below / above the state bounds after x_0.
 
     In the states' units; -inf where a side is unbounded, +inf where the plant blew up.
@@ -89,12 +89,17 @@ def batch_map(F, n_draws: int):
     return F.map(n_draws)
 
 
-def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
-                 integrator: str = "rk4", Fm=None) -> tuple[np.ndarray, np.ndarray]:
-    """Deploy a design under many profiles at once.
+def rollout_policy(problem: Problem, policy, p, x0, D: np.ndarray, F=None,
+                   integrator: str | Discretisation = "rk4", Fm=None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Deploy a policy (``ccd.control.policy``) under many profiles at once.
 
     Parameters
     ----------
+    policy : Policy
+        What the design runs online (its ``inputs`` law, applied to all draws at once).
+    p, x0 : ndarray
+        Design and initial state.
     D : ndarray (n_draws, n_steps, n_d)
         Disturbance profiles.
     Fm : casadi.Function, optional
@@ -107,20 +112,40 @@ def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
     """
     n_draws = D.shape[0]
     if Fm is None:
-        Fm = batch_map(F or one_step_map(problem, Integrator(integrator)), n_draws)
-    P = np.repeat(np.asarray(result.p, float).reshape(-1, 1), n_draws, axis=1)
+        integ = Discretisation(integrator) if isinstance(integrator, str) else integrator
+        Fm = batch_map(F or one_step_map(problem, integ), n_draws)
+    P = np.repeat(np.asarray(p, float).reshape(-1, 1), n_draws, axis=1)
     x = np.empty((n_draws, problem.n_steps + 1, problem.n_x))
     u = np.empty((n_draws, problem.n_steps, problem.n_u))
-    x[:, 0] = result.x0
+    x[:, 0] = x0
     u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
-    s = result.schedule
     for k in range(problem.n_steps):
-        if s is None:
-            u[:, k] = result.u[k]
-        else:
-            u[:, k] = np.clip(s.c[k] + (x[:, k] - s.x_e[k]) @ s.K[k].T + s.u_e[k], u_lb, u_ub)
+        u[:, k] = policy.inputs(k, x[:, k], u_lb, u_ub)
         x[:, k + 1] = np.array(Fm(x[:, k].T, u[:, k].T, D[:, k].T, P)).T
     return x, u
+
+
+def rollout_many(problem: Problem, result: Result, D: np.ndarray, F=None,
+                 integrator: str | Discretisation = "rk4", Fm=None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Deploy a design's policy under many profiles at once (:func:`rollout_policy`)."""
+    return rollout_policy(problem, deployed_policy(result), result.p, result.x0, D, F,
+                          integrator, Fm)
+
+
+def deployed_policy(result: Result):
+    """The policy a result deploys.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        When the result holds no deployable policy (a method that found no design).
+    """
+    if result.policy is None:
+        raise ProblemDefinitionError(
+            f"the {result.method} result ({result.status.value}: {result.message}) holds no "
+            "deployable policy; expected a design with a schedule or an input sequence.")
+    return result.policy
 
 
 @dataclass(frozen=True)
@@ -190,9 +215,9 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
     problem = problem or problem_of(result)
     w, _ = draw_uncertainty(problem, n, seed)
     base = np.asarray(result.d if profile is None else profile, float)
-    x, _ = rollout_many(problem, result, _loads(problem, base[None, :, :] + w))
-    below, above = _state_excess(problem, x)
-    rng = _state_ranges(problem)
+    x, _ = rollout_many(problem, result, loads(problem, base[None, :, :] + w))
+    below, above = state_excess(problem, x)
+    rng = state_ranges(problem)
     worst_low = below.max(axis=1) / rng    # (n, n_x)
     worst_high = above.max(axis=1) / rng
     per_draw = np.maximum(worst_low.max(axis=1), worst_high.max(axis=1))
@@ -209,98 +234,3 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
                             failures=failures, most_failing=most)
 
 
-@dataclass(frozen=True)
-class AdversarialReport:
-    """Outcome of :func:`adversarial` for one design.
-
-    Attributes
-    ----------
-    n_sequences : int
-        Disturbance sequences replayed (two per bounded state and mission step).
-    worst : float
-        Largest state violation on the nonlinear plant, as a share of the bound's range
-        (<= 0: every sequence stays inside the bounds).
-    linear_worst : float
-        The same for the linearised deployed loop (the tube's own prediction of those
-        sequences' extremes): <= 0 for a ``tube="mission"`` design.
-    excess : dict
-        Bound name ("T_h upper", ...) -> largest violation in the state's units, for the bounds
-        that some sequence leaves on the nonlinear plant.
-    """
-
-    n_sequences: int
-    worst: float
-    linear_worst: float
-    excess: dict
-
-    def summary(self) -> dict:
-        """JSON-ready summary."""
-        return {"n_sequences": self.n_sequences, "worst": self.worst,
-                "linear_worst": self.linear_worst, "excess": dict(self.excess)}
-
-
-def tube_generators(problem: Problem, result: Result, F=None) -> list[np.ndarray]:
-    """Deviation generators of the deployed linearised loop along the design run.
-
-    ``G[k]`` (n_x, k n_d): e_k = sum_j G[k][:, j n_d:(j+1) n_d] (w_j - w_c) / r, i.e. the
-    deviation of x_k caused by a unit-scaled load w_j (j < k) through Phi_j = A_j + B_j K_j at
-    the schedule's linearisation points (K = 0 and the stored inputs for an OL design).
-    """
-    from ccd.model.plant import Packed, linearization, linearize
-    lin_fn = Packed(linearization(problem, F or one_step_map(problem)))
-    r_w = 0.5 * (problem.w_ub - problem.w_lb)
-    s = result.schedule
-    G = np.zeros((problem.n_x, 0))
-    out = [G]
-    for k in range(problem.n_steps):
-        if s is None:
-            lin = linearize(lin_fn, result.x[k], result.u[k], result.d[k], result.p)
-            Phi = lin.A
-        else:
-            lin = linearize(lin_fn, s.x_e[k], s.u_e[k], result.d[k], result.p)
-            Phi = lin.A + lin.B @ s.K[k]
-        G = np.hstack([Phi @ G, lin.E * r_w[None, :]])
-        out.append(G)
-    return out
-
-
-def adversarial(result: Result, problem: Problem | None = None, integrator: str = "rk4"
-                ) -> AdversarialReport:
-    """Replay the linear tube's worst-case load sequences on the nonlinear plant.
-
-    For every bounded state i, side s (upper +1, lower -1) and mission step k, the sequence
-    w_j = w_c + s r sign(G_k[i, j]) (j < k; w_c afterwards) drives the linearised deployed loop
-    to the extreme of the tube of x_k,i (the maximum of a linear function over the box is at
-    that vertex). Deployed on the nonlinear plant, those sequences show how much the
-    linearisation error adds to the tube where it matters: at its extremes. The loads are
-    computed from the design alone, so they are independent of :func:`robustness`'s draws.
-    """
-    problem = problem or problem_of(result)
-    F = one_step_map(problem, Integrator(integrator))
-    G = tube_generators(problem, result, F)
-    n, n_x, n_d = problem.n_steps, problem.n_x, problem.n_d
-    w_c = 0.5 * (problem.w_ub + problem.w_lb)
-    r_w = 0.5 * (problem.w_ub - problem.w_lb)
-    x_lb, x_ub = problem.lb("states"), problem.ub("states")
-    rng = _state_ranges(problem)
-    x_nom = np.asarray(result.x, float)
-    seqs, linear = [], -np.inf
-    for k in range(1, n + 1):
-        half = np.sum(np.abs(G[k]), axis=1)
-        for i in range(n_x):
-            for side, bound in ((1.0, x_ub[i]), (-1.0, x_lb[i])):
-                if not np.isfinite(bound):
-                    continue
-                w = np.tile(w_c, (n, 1))
-                w[:k] += side * np.sign(G[k][i]).reshape(k, n_d) * r_w
-                seqs.append(w)
-                linear = max(linear, side * (x_nom[k, i] + side * half[i] - bound) / rng[i])
-    if not seqs:
-        return AdversarialReport(0, -np.inf, -np.inf, {})
-    D = _loads(problem, np.asarray(result.d, float)[None] + np.array(seqs))
-    x, _ = rollout_many(problem, result, D, F=F)
-    below, above = (v.max(axis=(0, 1)) for v in _state_excess(problem, x))
-    excess = {f"{s.name} {side}": float(v) for j, s in enumerate(problem.states)
-              for side, v in (("lower", below[j]), ("upper", above[j])) if v > 0}
-    worst = float(np.max(np.maximum(above, below) / rng))
-    return AdversarialReport(len(seqs), worst, float(linear), excess)

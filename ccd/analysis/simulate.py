@@ -1,8 +1,8 @@
 """Deployment of a design on the nonlinear plant, with no optimisation, and constraint reports.
 
-An OL CCD design replays its stored input sequence (open loop). An rCCD design runs its
-schedule: u_k = clip(c_k + K_k (x_k - x_e_k) + u_e_k, u_lb, u_ub) (Alg. 1, line 17), with the
-measured state x_k. Violations are reported per bound, scaled by the bound's range (for rates:
+A design runs its deployed policy (``ccd.control.policy``): an OL CCD design replays its input
+sequence (open loop); an rCCD design runs its schedule u_k = clip(c_k + K_k (x_k - x_e_k) +
+u_e_k, u_lb, u_ub) (Alg. 1, line 17) with the measured state x_k. Violations are reported per bound, scaled by the bound's range (for rates:
 by 2 du_max; for path constraints: by the sum of the input ranges).
 """
 
@@ -172,11 +172,10 @@ def simulate(result: Result, disturbance=None, integrator: str = "cvodes",
     x[0] = result.x0
     u = np.empty((n, problem.n_u))
     u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
+    from ccd.analysis.robustness import deployed_policy
+    policy = deployed_policy(result)
     for k in range(n):
-        if result.schedule is not None:
-            u[k] = result.schedule.input(k, x[k], u_lb, u_ub)
-        else:
-            u[k] = result.u[k]
+        u[k] = policy.inputs(k, x[k], u_lb, u_ub)
         x[k + 1] = np.array(F(x[k], u[k], D[k], result.p)).ravel()
     report = constraint_report(problem, x, u, result.u0, D, result.p)
     return Simulation(t=problem.t, x=x, u=u, d=D, profile=label, report=report)

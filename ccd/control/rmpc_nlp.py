@@ -2,8 +2,8 @@
 
 This is the paper's YALMIP + IPOPT route.
 
-It shares the model (``symbolic_rows``: forward simulation of the linear model) with the QP
-path but not the solver: the robust counterpart of each row is imposed as the nonlinear
+It shares the row model (``ccd.control.rows``: forward simulation of the linear model) with
+the QP path but not the solver: the robust counterpart of each row is imposed as the nonlinear
 constraints z(C, w_c) -+ |dz/dW| r inside the bounds, and IPOPT solves it. Tests check that the
 QP path and this one agree; ``bench/run.py`` times both. Only ``tube="horizon"``.
 """
@@ -13,7 +13,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ccd.errors import ProblemDefinitionError
+from ccd.control.rows import RowLayout, symbolic_parameters, symbolic_rows
+from ccd.model.problem import Problem
 
 __all__ = ["RobustMPCNLP"]
 
@@ -23,43 +24,37 @@ BIG = 1e20  # IPOPT's infinity is 1e19: rows past the mission's end get these bo
 class RobustMPCNLP:
     """Opti formulation of Eq. 5 with parameters, built once per controller."""
 
-    def __init__(self, mpc) -> None:
-        from ccd.control.rmpc import symbolic_parameters, symbolic_rows
-        if mpc.options.tube != "horizon":
-            raise ProblemDefinitionError(
-                "solver='ipopt' (the NLP reference) supports tube='horizon' only; "
-                "use solver='qpoases' for tube='mission'."
-            )
-        pr, N = mpc.problem, mpc.N
+    def __init__(self, problem: Problem, rows: RowLayout, horizon: int, R_cost: np.ndarray,
+                 w_c: np.ndarray, w_r: np.ndarray) -> None:
+        N = horizon
         opti = ca.Opti()
-        C = opti.variable(pr.n_u, N)
-        n, m, nd = pr.n_x, pr.n_u, pr.n_d
-        par = symbolic_parameters(pr, N, make=lambda name, r, c: opti.parameter(r, c))
-        lb = opti.parameter(mpc.rows.lb.size)
-        ub = opti.parameter(mpc.rows.lb.size)
-        W = ca.MX.sym("W", nd, N)
-        z = symbolic_rows(mpc, C, W, ca.DM.zeros(n), ca.DM.zeros(m), par)
+        C = opti.variable(problem.n_u, N)
+        par = symbolic_parameters(problem, N, make=lambda name, r, c: opti.parameter(r, c))
+        lb = opti.parameter(rows.size)
+        ub = opti.parameter(rows.size)
+        W = ca.MX.sym("W", problem.n_d, N)
+        z = symbolic_rows(problem, rows, N, C, W, ca.DM.zeros(problem.n_x),
+                          ca.DM.zeros(problem.n_u), par)
         w_vec = ca.vec(W)
         Zw = ca.jacobian(z, w_vec)
-        z_nom = ca.substitute(z, w_vec, ca.DM(np.tile(mpc.w_c, N)))
-        margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(mpc.w_r, N)))
-        s = ca.DM(mpc.rows.scale)
+        z_nom = ca.substitute(z, w_vec, ca.DM(np.tile(w_c, N)))
+        margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(w_r, N)))
+        s = ca.DM(rows.scale)
         opti.subject_to((z_nom - margin) / s >= lb)
         opti.subject_to((z_nom + margin) / s <= ub)
-        r_sqrt = ca.DM(np.sqrt(mpc.R_cost))
+        r_sqrt = ca.DM(np.sqrt(R_cost))
         opti.minimize(sum(ca.sumsqr(r_sqrt * C[:, i]) for i in range(N)))
         opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes"},
                     {"print_level": 0, "tol": 1e-12, "max_iter": 500,
                      "bound_relax_factor": 0.0})
-        self.opti, self.C, self.par, self.lb, self.ub, self.mpc = opti, C, par, lb, ub, mpc
+        self.opti, self.C, self.par, self.lb, self.ub, self.rows = opti, C, par, lb, ub, rows
 
     def solve(self, values: dict, n_active: int):
         """Solve one step; returns (C stacked like the QP's, success, status)."""
-        mpc, opti = self.mpc, self.opti
-        rows = mpc.rows
+        opti, rows = self.opti, self.rows
         for key, value in values.items():  # (placeholders included when there is no path)
             opti.set_value(self.par[key], np.asarray(value, float).reshape(self.par[key].shape))
-        inactive = mpc.inactive_rows(n_active)
+        inactive = rows.inactive(n_active)
         opti.set_value(self.lb, np.where(inactive | ~np.isfinite(rows.lb), -BIG, rows.lb)
                        / rows.scale)
         opti.set_value(self.ub, np.where(inactive | ~np.isfinite(rows.ub), BIG, rows.ub)

@@ -1,21 +1,27 @@
 """Registry of co-design methods behind :func:`ccd.solve`.
 
-A method is a function ``run(problem, options) -> Result`` with a frozen options dataclass;
-``register_method`` adds one. Built in: ``olccd`` (Eq. 6) and ``rccd`` (Alg. 1).
+A method is a function ``run(problem, options) -> Result`` with an options dataclass deriving
+from :class:`ccd.options.Options`; ``register_method`` adds one. Built in: ``olccd`` (Eq. 6)
+and ``rccd`` (Alg. 1).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import difflib
+import importlib
+import os
+import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.model.problem import Problem
+from ccd.options import Options, build
 
-__all__ = ["register_method", "method_names", "solve", "make_options"]
+__all__ = ["register_method", "method_names", "solve", "make_options", "finish", "warn_user"]
+
+BUILTIN = ("olccd", "rccd")
 
 
 @dataclass(frozen=True)
@@ -27,8 +33,25 @@ class _Method:
 _METHODS: dict[str, _Method] = {}
 
 
-def register_method(name: str, run: Callable[..., Any], options: type) -> None:
-    """Register ``run(problem, options) -> Result`` with its options dataclass."""
+def register_method(name: str, run: Callable[..., Any], options: type, *,
+                    replace: bool = False) -> None:
+    """Register ``run(problem, options) -> Result`` with its options dataclass.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If the name is taken by another method (unless ``replace``), is not an identifier,
+        or ``options`` does not derive from ``ccd.options.Options``.
+    """
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ProblemDefinitionError(f"method name {name!r} is not an identifier.")
+    if not (isinstance(options, type) and issubclass(options, Options)):
+        raise ProblemDefinitionError(
+            f"method {name!r}: options must be a subclass of ccd.options.Options.")
+    old = _METHODS.get(name)
+    if old is not None and not replace and (old.run, old.options) != (run, options):
+        raise ProblemDefinitionError(
+            f"method {name!r} is already registered; pass replace=True to override it.")
     _METHODS[name] = _Method(run=run, options=options)
 
 
@@ -39,29 +62,19 @@ def method_names() -> tuple[str, ...]:
 
 
 def make_options(method: str, **options: Any):
-    """Validate keyword options for a method into its options dataclass.
+    """Validate keyword options (plain, aliased or dotted names) into the method's options.
 
     Raises
     ------
     UnknownNameError
-        For an unknown method.
-    TypeError
-        For an unknown option (the message lists the known ones and the nearest).
+        For an unknown method or option (the message lists the known ones and the nearest).
+    ProblemDefinitionError
+        For a value of the wrong type or out of range.
     """
     _load_builtins()
     if method not in _METHODS:
         raise unknown_name("method", method, _METHODS)
-    cls = _METHODS[method].options
-    known = [f.name for f in dataclasses.fields(cls)]
-    for key in options:
-        if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise TypeError(
-                f"unknown option {key!r} for method {method!r}; expected one of "
-                f"{', '.join(known)}.{hint}"
-            )
-    return cls(**options)
+    return build(_METHODS[method].options, options)
 
 
 def solve(problem: Problem | str, method: str = "rccd", **options: Any):
@@ -74,13 +87,15 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
     method : str
         ``"olccd"`` (open-loop CCD, Eq. 6) or ``"rccd"`` (robust CCD, Alg. 1).
     **options
-        Method options (see ``ccd.methods.olccd.OLCCDOptions``,
-        ``ccd.methods.rccd.RCCDOptions``). Unknown keywords are a TypeError.
+        Method options, validated before any work starts: plain names (``max_evals=500``),
+        dotted names into nested groups (``**{"controller.horizon": 12}``) or a group as a
+        whole (``controller={"horizon": 12}``). See ``ccd.methods.olccd.OLCCDOptions``,
+        ``ccd.methods.rccd.RCCDOptions``.
 
     Returns
     -------
     Result
-        Status, design, trajectory (and schedule for rccd). Non-convergence returns a result
+        Status, design, trajectory and deployed policy. Non-convergence returns a result
         with its status and a warning; ``on_failure="raise"`` raises ``SolverFailure``.
     """
     from ccd import problems as registry
@@ -96,23 +111,30 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
     return _METHODS[method].run(problem, opts)
 
 
+_CCD_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def warn_user(message: str, category: type[Warning] = RuntimeWarning) -> None:
+    """Warn, pointing at the first caller outside the ccd package (the user's line)."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(
+            _CCD_DIR + os.sep):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)
+
+
 def finish(result, on_failure: str, what: str):
     """Return a result; if it holds no feasible design, warn or (``"raise"``) raise."""
-    import warnings
-
     from ccd.errors import SolverFailure
     if not result.status.ok:
         if on_failure == "raise":
             raise SolverFailure(f"{what}: {result.message}")
-        warnings.warn(f"{what}: {result.message}", RuntimeWarning, stacklevel=4)
+        warn_user(f"{what}: {result.message}")
     return result
 
 
 def _load_builtins() -> None:
-    if "olccd" not in _METHODS:
-        from ccd.methods import olccd  # noqa: F401
-    if "rccd" not in _METHODS:
-        try:
-            from ccd.methods import rccd  # noqa: F401
-        except ImportError:  # rccd arrives with its own module
-            pass
+    # a failing import of a built-in method is an error of its own, never "unknown method"
+    for name in BUILTIN:
+        if name not in _METHODS:
+            importlib.import_module(f"ccd.methods.{name}")

@@ -21,19 +21,18 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.model.problem import Problem, _as_vector
+from ccd.options import Options, option
 
-__all__ = ["Integrator", "one_step_map", "linearization", "linearize", "path_function",
-           "Linearization", "Packed", "rollout"]
+__all__ = ["Discretisation", "Integrator", "SampledPlant", "one_step_map", "linearization",
+           "linearize", "path_function", "Linearization", "Packed", "rollout"]
 
-IntegratorName = Literal["rk4", "cvodes"]
 INTEGRATORS = ("rk4", "cvodes")
 
 
 @dataclass(frozen=True)
-class Integrator:
-    """How the one-step map is computed.
+class Discretisation(Options):
+    """How the one-step map over a sample is computed (the ``discretisation`` options).
 
     Parameters
     ----------
@@ -45,22 +44,13 @@ class Integrator:
         CVODES tolerances (relative, absolute).
     """
 
-    method: IntegratorName = "rk4"
-    substeps: int = 20
-    rtol: float = 1e-10
-    atol: float = 1e-10
+    method: Literal["rk4", "cvodes"] = "rk4"
+    substeps: int = option(20, lo=1)
+    rtol: float = option(1e-10, lo=0.0, lo_open=True)
+    atol: float = option(1e-10, lo=0.0, lo_open=True)
 
-    def __post_init__(self) -> None:
-        if self.method not in INTEGRATORS:
-            raise unknown_name("integrator", self.method, INTEGRATORS)
-        if not isinstance(self.substeps, int) or self.substeps < 1:
-            raise ProblemDefinitionError(
-                f"substeps = {self.substeps!r}; expected an int >= 1 (RK4 steps per sample)."
-            )
-        for name in ("rtol", "atol"):
-            value = getattr(self, name)
-            if not value > 0:
-                raise ProblemDefinitionError(f"{name} = {value!r}; expected a positive tolerance.")
+
+Integrator = Discretisation  # the name of earlier versions
 
 
 def _symbols(problem: Problem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
@@ -68,7 +58,7 @@ def _symbols(problem: Problem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
             ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p))
 
 
-def one_step_map(problem: Problem, integrator: Integrator | str = "rk4") -> ca.Function:
+def one_step_map(problem: Problem, integrator: Discretisation | str = "rk4") -> ca.Function:
     """Build F(x, u, d, p) -> x_next over one sample with zero-order hold on u and d.
 
     Parameters
@@ -83,7 +73,7 @@ def one_step_map(problem: Problem, integrator: Integrator | str = "rk4") -> ca.F
     casadi.Function
         Inputs ``x, u, d, p``; output ``x_next``. Build it once and call it many times.
     """
-    integ = Integrator(integrator) if isinstance(integrator, str) else integrator
+    integ = Discretisation(integrator) if isinstance(integrator, str) else integrator
     x, u, d, p = _symbols(problem)
     f = ca.Function("f", [x, u, d, p], [_as_vector(problem.dynamics(x, u, d, p))])
     tau = problem.dt
@@ -279,3 +269,28 @@ class Packed:
     def stats(self) -> dict:
         """Statistics of the last call (for an embedded solver: its success and status)."""
         return self._call.stats()
+
+
+class SampledPlant:
+    """The plant of a problem, sampled: what every consumer integrates and linearises.
+
+    Built once per problem and discretisation (CasADi functions only; it holds no state that
+    changes between calls).
+
+    Attributes
+    ----------
+    F : casadi.Function
+        One-step map ``(x, u, d, p) -> x_next`` (:func:`one_step_map`).
+    path : casadi.Function
+        Path rows ``(x, u, d, p) -> h`` (:func:`path_function`).
+    lin : casadi.Function
+        Local model ``(x, u, d, p) -> (g, A, B, E, h, Hx, Hu, Hd)`` (:func:`linearization`).
+    """
+
+    def __init__(self, problem: Problem, discretisation: Discretisation | str = "rk4") -> None:
+        self.problem = problem
+        self.discretisation = (Discretisation(discretisation) if isinstance(discretisation, str)
+                               else discretisation)
+        self.F = one_step_map(problem, self.discretisation)
+        self.path = path_function(problem)
+        self.lin = linearization(problem, self.F)

@@ -1,43 +1,20 @@
-"""Figures of the reproduction (PNG, legible at paper size).
+"""The paper's own figures (PNG, legible at paper size).
 
-Case Studies 1 and 2 (the paper's Figs. 3 and 4) and the robustness certificate.
+Case Studies 1 and 2 (the paper's Figs. 3 and 4) know the dual tank's channels (Q_h, m_e, m_f,
+m_r, T_h). The generic pieces (drawing bounds, the Agg figure, atomic saving) and the robustness
+histogram, which holds for any problem, live in :mod:`ccd.plot`.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ccd.plot import COLORS, draw_bounds, new_figure, robustness_figure, save_figure
+
 __all__ = ["case_study_figure", "robustness_figure"]
-
-COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=150)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    finally:
-        fig.clf()
-    return path
 
 
 def case_study_figure(path, runs: Mapping[str, Sequence], planned: np.ndarray, t: np.ndarray,
@@ -48,14 +25,27 @@ def case_study_figure(path, runs: Mapping[str, Sequence], planned: np.ndarray, t
 
     Parameters
     ----------
+    path : path-like
+        PNG to write (whole or not at all).
     runs : mapping design label -> sequence of Simulation (one per profile)
     planned : ndarray (n_steps, 3)
         The profile the designs were computed for (dashed in panel a when it differs).
+    t : ndarray (n_steps + 1,)
+        Sample instants (s).
+    T_h_bounds : (float, float)
+        T_h's bounds (red dashed in panel d).
+    title : str
+        Figure title.
     profile_styles, profile_labels : sequences
         Line style and label of each profile (solid, dotted, ...).
+
+    Returns
+    -------
+    Path
+        The file written.
     """
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    fig = new_figure((10, 6.5))
+    axes = fig.subplots(2, 2, sharex=True)
     (ax_d, ax_mf), (ax_mr, ax_th) = axes
     tk = t[:-1]
     first = next(iter(runs.values()))
@@ -86,8 +76,7 @@ def case_study_figure(path, runs: Mapping[str, Sequence], planned: np.ndarray, t
     ax_mf.set_title("(b) reservoir tank flow")
     ax_mr.set_ylabel("m_r (kg/s)")
     ax_mr.set_title("(c) recirculation tank flow")
-    for b in T_h_bounds:
-        ax_th.axhline(b, color="red", ls="--", lw=1)
+    draw_bounds(ax_th, *T_h_bounds)
     ax_th.set_ylabel("T_h (C)")
     ax_th.set_title("(d) heater temperature (red dashed: bounds)")
     for ax in (ax_mf, ax_mr, ax_th):
@@ -97,36 +86,4 @@ def case_study_figure(path, runs: Mapping[str, Sequence], planned: np.ndarray, t
         ax.set_xlabel("time (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
-
-
-def robustness_figure(path, reports: Mapping[str, object], threshold: float = 1e-3) -> Path:
-    """Distribution of the worst state violation per draw, one histogram per design."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    values = {k: np.asarray(r.worst_per_draw) for k, r in reports.items()}
-    finite = np.concatenate([v[np.isfinite(v)] for v in values.values()])
-    lo = min(finite.min(), -1e-3) if finite.size else -1e-2
-    hi = max(finite.max(), 10 * threshold) if finite.size else 0.1
-    # symmetric-log axis: the draws inside the bounds and the small and large violations
-    # all stay visible
-    lin = 1e-5
-    bins = np.concatenate([-np.geomspace(-lo, lin, 15), np.linspace(-lin, lin, 3)[1:-1],
-                           np.geomspace(lin, hi * 1.05, 40)])
-    ax.set_xscale("symlog", linthresh=lin)
-    for (label, v), color in zip(values.items(), COLORS, strict=False):
-        r = reports[label]
-        ax.hist(v, bins=bins, alpha=0.55, color=color,
-                label=f"{label}: {np.sum(v > threshold)}/{r.n} draws violate")
-    ax.axvline(threshold, color="red", ls="--", lw=1, label=f"threshold {threshold:g}")
-    ax.set_xlabel("worst state violation per draw (share of the bound's range; <= 0: inside)")
-    ax.set_ylabel("draws")
-    n = next(iter(reports.values())).n
-    ax.set_title(f"Robustness over {n} disturbance draws inside W")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)

@@ -3,8 +3,9 @@
 OL CCD, rCCD as in the paper (robust over the horizon, ``tube="horizon"``), rCCD certified
 (``tube="mission"``), Case Study 1 (nominal profile), Case Study 2 (Profiles 1 and 2) and the
 robustness certificate. Writes DIR/olccd.h5, DIR/rccd.h5, DIR/rccd_certified.h5, DIR/cs1.png,
-DIR/cs2.png, DIR/robustness.png, DIR/table1.md and DIR/summary.json. Every file is written
-whole as soon as it is ready, so an interrupted run keeps what it found.
+DIR/cs2.png, DIR/robustness.png, DIR/table1.md and DIR/summary.json, and DIR/designs.png (the
+three designs' trajectories by the generic :func:`ccd.plot`). Every file is written whole as
+soon as it is ready, so an interrupted run keeps what it found.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import time
 from pathlib import Path
 
 import ccd
-from ccd.paper.figures import case_study_figure, robustness_figure
+from ccd.paper.figures import case_study_figure
+from ccd.plot import plot, robustness_figure
 from ccd.report import design_table
 from ccd.result import write_text_atomic
 
@@ -65,7 +67,7 @@ def table1_markdown(results: dict) -> str:
         lines.append(f"- The certificate's price over rCCD as in the paper: {100 * price:+.2f} %.")
     lines += ["", "Only J*, C_c, C_h, M_f0 and M_r0 are meaningful to compare: T_f, R_s and the "
               "initial temperatures do not enter the objective and are degenerate "
-              "(shared/TECHNICAL.md section 1; docs/scenario.md)."]
+              "(docs/scenario.md)."]
     return "\n".join(lines) + "\n"
 
 
@@ -147,6 +149,11 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
                     "evaluations_total": r.stats["evaluations_total"]}
         write_text_atomic(out / "table1.md", table1_markdown(results))
         write_summary()
+        # the generic figure of the design set: every design's own trajectory, overlaid
+        shown = [(results[k], label) for k, label, _ in DESIGNS
+                 if k == "olccd" or results[k].schedule is not None]
+        plot([r for r, _ in shown], labels=[label for _, label in shown],
+             out=out / "designs.png")
 
         stages.set_description("reproduce: case studies")
         t0 = time.perf_counter()

@@ -111,8 +111,10 @@ class MultipleShooting:
             if np.isfinite(du[i]):
                 opti.subject_to(opti.bounded(-du[i] / self._su[i], dU[i, :], du[i] / self._su[i]))
         if problem.n_path:
+            # One scalar row per (path row, step): Opti reads `M >= 0` on a matrix with more
+            # than one row and column as a matrix (semidefinite) inequality.
             hmap = path_function(problem).map(n)
-            opti.subject_to(hmap(X[:, :-1], U, D, Prep) >= 0)
+            opti.subject_to(ca.vec(hmap(X[:, :-1], U, D, Prep)) >= 0)
         opti.minimize(problem.design_objective(P, X[:, 0]))
 
         opts = {"print_level": 0, "max_iter": 3000, "tol": 1e-9, "acceptable_tol": 1e-6,

@@ -1,0 +1,210 @@
+"""The exact robust QP of one step: tightened rows and qpOASES in one compiled call.
+
+For a box W = {w_c +- r} "z <= z_max for all W" is exactly Z_c C <= z_max - z_0 - Z_w w_c -
+|Z_w| r (the max of a linear function over a box is at a vertex, row by row), and likewise for
+lower bounds; a mission tube adds its margin and shift. The cost C'RC has no w, so the robust
+problem is one strictly convex QP, feasible or not (h_k of Alg. 1). YALMIP calls this
+"explicit maximisation" for box uncertainty.
+
+Converting numpy arguments at a CasADi call costs tens of microseconds whatever their size, so
+the rows, their tightening, the QP and its check are one CasADi function with one flat input
+and one flat output, called through zero-copy buffers (``ccd.model.plant.FlatCall``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+import casadi as ca
+import numpy as np
+
+from ccd.control.rows import RowLayout, row_maps_function
+from ccd.model.plant import FlatCall, Packed, flat_slices
+from ccd.model.problem import Problem
+
+__all__ = ["RobustQP", "QPSolver", "quiet_stdout"]
+
+
+class RobustQP:
+    """Row maps and the tightened QP of a horizon, built once.
+
+    Parameters
+    ----------
+    problem : Problem
+    rows : RowLayout
+    horizon : int
+    R_cost : ndarray (n_u,)
+        Effort weights of J = sum c_i' R c_i.
+    w_c, w_r : ndarray (n_d,)
+        Centre and half-width of W.
+    with_qp : bool
+        Build qpOASES into the compiled step (False: rows and gaps only, for another solver).
+    compile : bool
+        Compile the row construction to C (``ccd.compile``).
+    """
+
+    def __init__(self, problem: Problem, rows: RowLayout, horizon: int, R_cost: np.ndarray,
+                 w_c: np.ndarray, w_r: np.ndarray, with_qp: bool, compile: bool) -> None:
+        self.problem, self.rows, self.N = problem, rows, horizon
+        self.w_c, self.w_r = w_c, w_r
+        self.H = np.diag(np.tile(2.0 * R_cost, horizon))
+        maps, sym, (Zc, z0, Zw, Ze, Zu) = row_maps_function(problem, rows, horizon)
+        self.maps_fn = maps
+        self.param_names = list(sym)
+        params = [sym[k] for k in self.param_names]
+        self.tube_fn = Packed(ca.Function("rmpc_tube_maps", params, [Ze, Zu]).expand())
+        n_var, n_rows = horizon * problem.n_u, rows.size
+        self.n_var, self.n_rows = n_var, n_rows
+        self.with_qp = with_qp
+        n_active = ca.MX.sym("n_active")
+        # the rows' bounds are inputs, not constants: a back-off (or any bound change) reuses
+        # the same compiled function
+        row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
+        t_margin, t_shift = ca.MX.sym("tube_margin", n_rows), ca.MX.sym("tube_shift", n_rows)
+        s = ca.DM(rows.scale)
+        margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(w_r, horizon))) + t_margin
+        shift = z0 + ca.mtimes(Zw, ca.DM(np.tile(w_c, horizon))) + t_shift
+        last = ca.DM(np.where(rows.kind == 0, 0, -1)) + n_active
+        inactive = ca.DM(rows.step) > last
+        lba = ca.if_else(inactive, -np.inf, (row_lb - shift + margin) / s)
+        uba = ca.if_else(inactive, np.inf, (row_ub - shift - margin) / s)
+        A = ca.mtimes(ca.diag(1 / s), Zc)
+        inputs = [*params, n_active, row_lb, row_ub, t_margin, t_shift]
+        # The row construction expands to SX (cheap per instruction), with one flat input and
+        # one flat output [A (column-major), lba, uba, lba - uba].
+        flat_in = ca.MX.sym("z", sum(v.numel() for v in inputs))
+        sym_in, offset = [], 0
+        for v in inputs:
+            sym_in.append(ca.reshape(flat_in[offset:offset + v.numel()], v.size1(), v.size2()))
+            offset += v.numel()
+        outs = ca.Function("rmpc_rows", inputs, [ca.vec(ca.densify(A)), lba, uba, lba - uba])(*sym_in)
+        rows_fn = ca.Function("rmpc_rows_flat", [flat_in], [ca.vertcat(*outs)]).expand()
+        if compile:
+            from ccd.compile import compiled
+            rows_fn = compiled(rows_fn)
+        self._fn = FlatCall(rows_fn)
+        self._in = flat_slices([v.numel() for v in inputs])
+        self._out = flat_slices([n_rows * n_var, n_rows, n_rows, n_rows])
+
+    def args(self, values: dict) -> list:
+        """The step parameters in the order of the compiled functions."""
+        return [values[k] for k in self.param_names]
+
+    def tube_maps(self, args: list) -> tuple[np.ndarray, np.ndarray]:
+        """(Z_e, Z_u): the rows' sensitivities to the start deviation and the last input's."""
+        return tuple(self.tube_fn(*args))
+
+    def new_solver(self) -> QPSolver | None:
+        """A fresh qpOASES instance for one mission (None without the QP).
+
+        qpOASES, through CasADi, hot-starts every solve from the previous one in the same
+        instance: its active set and factorisations are state. A fresh instance per mission,
+        carried in the controller state, makes a mission's result depend on that mission
+        alone (and costs about 0.1 ms).
+        """
+        return QPSolver(self.H, self.n_rows) if self.with_qp else None
+
+    def tighten(self, args: list, n_active: int, row_lb: np.ndarray, row_ub: np.ndarray,
+             t_margin: np.ndarray, t_shift: np.ndarray) -> tuple[np.ndarray, ...]:
+        """One compiled call: the scaled row matrix A, the tightened bounds and their gaps."""
+        z = self._fn.input
+        for a, sl in zip((*args, n_active, row_lb, row_ub, t_margin, t_shift), self._in,
+                         strict=True):
+            z[sl] = np.ravel(a, order="F")
+        flat = self._fn.run()
+        A, lba, uba, gap = (flat[sl] for sl in self._out)
+        return A.reshape((self.n_rows, self.n_var), order="F"), lba, uba, gap
+
+    def row_maps(self, args: list) -> tuple[np.ndarray, ...]:
+        """(Z_c, z_0, Z_w, Z_e, Z_u) as numpy (matrices 2-D, z_0 1-D); for checks and tests."""
+        Zc, z0, Zw, Ze, Zu = (np.array(v) for v in self.maps_fn(*args))
+        return Zc, z0.ravel(), Zw, Ze, Zu
+
+    def tightened_bounds(self, z0, Zw, n_active, row_lb, row_ub, t_margin=0.0, t_shift=0.0):
+        """Scaled tightened bounds (numpy) from the row maps; for checks and tests."""
+        rows = self.rows
+        margin = np.abs(Zw) @ np.tile(self.w_r, self.N) + t_margin
+        shift = z0 + Zw @ np.tile(self.w_c, self.N) + t_shift
+        lo = (row_lb - shift + margin) / rows.scale
+        hi = (row_ub - shift - margin) / rows.scale
+        inactive = rows.inactive(n_active)
+        lo[inactive] = -np.inf
+        hi[inactive] = np.inf
+        return lo, hi
+
+    def conflict(self, Zc, lo, hi, tol: float) -> str:
+        """Rows that must give way: min sum(slack) s.t. lo - s <= A C <= hi + s (an LP)."""
+        import scipy.optimize
+        A = Zc / self.rows.scale[:, None]
+        n_rows, n_c = A.shape
+        fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+        # variables [C, s]; rows: -A C - s <= -lo (finite lo), A C - s <= hi (finite hi)
+        blocks = [np.hstack([-A[fin_lo], -np.eye(n_rows)[fin_lo]]),
+                  np.hstack([A[fin_hi], -np.eye(n_rows)[fin_hi]])]
+        rhs = np.concatenate([-lo[fin_lo], hi[fin_hi]])
+        cost = np.concatenate([np.zeros(n_c), np.ones(n_rows)])
+        res = scipy.optimize.linprog(cost, A_ub=np.vstack(blocks), b_ub=rhs,
+                                     bounds=[(None, None)] * n_c + [(0, None)] * n_rows,
+                                     method="highs")
+        if not res.success:
+            return "conflicting rows not identified"
+        slack = res.x[n_c:]
+        worst = np.argsort(slack)[::-1][:3]
+        parts = [f"{self.rows.labels[i]} short by {slack[i]:.3g}" for i in worst
+                 if slack[i] > tol]
+        return "rows in conflict (range units): " + ", ".join(parts)
+
+
+class QPSolver:
+    """One qpOASES instance (dense, positive definite Hessian) called through buffers.
+
+    It carries qpOASES's hot start from one solve to the next: controller state, created per
+    mission by :meth:`RobustQP.new_solver`.
+    """
+
+    def __init__(self, H: np.ndarray, n_rows: int) -> None:
+        n_var = H.shape[0]
+        with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
+            self.fn = ca.conic("rmpc", "qpoases", {
+                "h": ca.Sparsity.dense(n_var, n_var), "a": ca.Sparsity.dense(n_rows, n_var)},
+                {"printLevel": "none", "error_on_fail": False, "hessian_type": "posdef",
+                 "sparse": False, "nWSR": 20 * (n_var + n_rows)})
+            self._buf, self._trigger = self.fn.buffer()
+        self.arrays = {
+            "h": np.asarray(H, float).ravel(order="F").copy(), "g": np.zeros(n_var),
+            "a": np.zeros(n_rows * n_var), "lba": np.zeros(n_rows), "uba": np.zeros(n_rows),
+            "lbx": np.full(n_var, -np.inf), "ubx": np.full(n_var, np.inf),
+            "x0": np.zeros(n_var), "lam_x0": np.zeros(n_var), "lam_a0": np.zeros(n_rows)}
+        for name, arr in self.arrays.items():
+            self._buf.set_arg(self.fn.index_in(name), memoryview(arr))
+        self.x = np.zeros(n_var)
+        self._buf.set_res(self.fn.index_out("x"), memoryview(self.x))
+
+    def solve(self, A: np.ndarray, lba: np.ndarray, uba: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Min C'HC/2 s.t. lba <= A C <= uba (uba raised to lba where the band is empty)."""
+        self.arrays["a"][:] = A.ravel(order="F")
+        self.arrays["lba"][:] = lba
+        self.arrays["uba"][:] = np.maximum(uba, lba)
+        self._trigger()
+        return self.x.copy(), self._buf.stats()
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence C-level stdout (qpOASES's banner): the library never prints."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # captured stdout (pytest, notebooks)
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)

@@ -1,0 +1,161 @@
+"""One rCCD evaluation (the inner loop of Alg. 1): pure, a function of its decision vector.
+
+For z = (p, x_0, u_0) and k = 0 .. n_t - 1: the inner controller's step at (x_k, u_{k-1}) with
+the nominal preview, u_k = c_0 + u_e applied to the nonlinear plant under the nominal
+disturbance, and x_{k+1} required inside the state bounds. The evaluation stops at the first
+infeasible step. The controller state starts afresh at every evaluation and is threaded
+through the steps, so an evaluation gives bitwise the same numbers whatever was evaluated
+before it and in whichever process.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ccd.control.policy import AffineSchedule
+from ccd.control.protocol import CONTROLLERS
+from ccd.control.rmpc import resolve_compile
+from ccd.control.scaling import signal_ranges
+from ccd.model.plant import Packed, SampledPlant
+from ccd.model.problem import Problem
+
+__all__ = ["Evaluation", "Evaluator", "decision_bounds", "previews"]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One inner-loop run over the mission.
+
+    ``violation`` is the graded constraint (0 when feasible); ``k_fail`` the first infeasible
+    step (n_steps when none); ``reason`` why it failed.
+    """
+
+    objective: float
+    design_objective: float
+    violation: float
+    k_fail: int
+    reason: str
+    x: np.ndarray | None = None
+    u: np.ndarray | None = None
+    schedule: AffineSchedule | None = None
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the whole mission was robustly feasible."""
+        return self.violation == 0.0
+
+
+def decision_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of z = (p, x_0, u_0)."""
+    lb = np.concatenate([problem.lb("params"), problem.x0_lb, problem.lb("inputs")])
+    ub = np.concatenate([problem.ub("params"), problem.x0_ub, problem.ub("inputs")])
+    return lb, ub
+
+
+def previews(D: np.ndarray, horizon: int) -> np.ndarray:
+    """(n_steps, horizon, n_d): d_k .. d_{k+N-1}, held at the last sample past the end."""
+    n = D.shape[0]
+    idx = np.minimum(np.arange(n)[:, None] + np.arange(horizon)[None, :], n - 1)
+    return D[idx]
+
+
+class Evaluator:
+    """Runs the inner loop of Alg. 1 for a decision vector z = (p, x_0, u_0).
+
+    Built once per process (CasADi functions, the QP solver); :meth:`evaluate` is pure.
+
+    Parameters
+    ----------
+    problem : Problem
+    options : RCCDOptions
+        Its ``controller``, ``discretisation`` and ``verify`` are used.
+    profile : ndarray (n_steps, n_d), optional
+        The planned disturbances (default: the problem's nominal profile).
+    """
+
+    def __init__(self, problem: Problem, options, profile: np.ndarray | None = None) -> None:
+        self.problem = problem
+        self.options = options
+        self.plant = SampledPlant(problem, options.discretisation)
+        kind = CONTROLLERS.name_of(options.controller)
+        self.controller = CONTROLLERS.factory(kind)(problem, options.controller, self.plant)
+        self.F_step = Packed(self.plant.F, compile=resolve_compile(
+            getattr(options.controller, "compile", None)))
+        self.D = np.asarray(problem.d_nominal if profile is None else profile, float)
+        self._previews = previews(self.D, getattr(options.controller, "horizon", 1))
+        self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
+        self.x_range = signal_ranges(self.x_lb, self.x_ub)
+        self._vertices = None
+        if options.verify:
+            corners = np.array(list(itertools.product(*zip(problem.w_lb, problem.w_ub,
+                                                           strict=True))))
+            lo = np.array([s.lb for s in problem.disturbances])
+            hi = np.array([s.ub for s in problem.disturbances])
+            self._vertices = np.clip(self.D[None] + corners[:, None, :], lo, hi)
+            from ccd.analysis.robustness import batch_map
+            self._F_vertices = batch_map(self.plant.F, len(corners))
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Z -> (p, x0, u0)."""
+        pr = self.problem
+        z = np.asarray(z, float)
+        return z[:pr.n_p], z[pr.n_p:pr.n_p + pr.n_x], z[pr.n_p + pr.n_x:]
+
+    def evaluate(self, z: np.ndarray, record: bool = False) -> Evaluation:
+        """Run the mission; with ``record`` also return trajectory and schedule."""
+        pr, ctrl = self.problem, self.controller
+        p, x0, u0 = self.split(z)
+        obj = float(pr.objective(ca.DM(p), ca.DM(x0)))
+        dobj = float(pr.design_objective(ca.DM(p), ca.DM(x0)))
+        n = pr.n_steps
+        x, u_prev = x0.copy(), u0.copy()
+        state = ctrl.initial_state(x0, u0, p)
+        verify = self._vertices is not None and not record
+        keep = record or verify
+        if keep:
+            X = np.empty((n + 1, pr.n_x))
+            X[0] = x0
+            U, c, u_e = (np.empty((n, pr.n_u)) for _ in range(3))
+            K = np.empty((n, pr.n_u, pr.n_x))
+            x_e = np.empty((n, pr.n_x))
+        for k in range(n):
+            out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
+            if not out.feasible:
+                return Evaluation(obj, dobj, (n - k) / n, k, f"step {k}: {out.reason}")
+            x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
+            over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
+            excess = np.max(over / self.x_range)
+            if not np.all(np.isfinite(x_next)) or excess > 1e-9:
+                worst = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
+                excess = excess if np.isfinite(excess) else 1.0
+                return Evaluation(obj, dobj, (n - k) / n + float(excess), k,
+                                  f"step {k}: nonlinear x_{k + 1} leaves the bounds of "
+                                  f"{pr.states[worst].name} by {excess:.3g} of its range")
+            if keep:
+                X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
+                                                              out.x_e, out.u_e)
+            x, u_prev = x_next, out.u
+        if not keep:
+            return Evaluation(obj, dobj, 0.0, n, "")
+        schedule = AffineSchedule(c=c, K=K, x_e=x_e, u_e=u_e)
+        if verify:
+            return self._verify(p, x0, schedule, obj, dobj)
+        return Evaluation(obj, dobj, 0.0, n, "", X, U, schedule)
+
+    def _verify(self, p, x0, schedule, obj, dobj) -> Evaluation:
+        """Deploy the schedule on the nonlinear plant under the vertices of W."""
+        from ccd.analysis.robustness import rollout_policy
+        xs, _ = rollout_policy(self.problem, schedule, p, x0, self._vertices,
+                               Fm=self._F_vertices)
+        excess = np.maximum(self.x_lb - xs[:, 1:], xs[:, 1:] - self.x_ub) / self.x_range
+        worst = float(np.max(excess))
+        if not np.isfinite(worst) or worst > 0:
+            worst = worst if np.isfinite(worst) else 1.0
+            return Evaluation(obj, dobj, worst, self.problem.n_steps,
+                              f"deployed under a vertex of W, a state leaves its bounds by "
+                              f"{worst:.3g} of its range")
+        return Evaluation(obj, dobj, 0.0, self.problem.n_steps, "")
