@@ -88,9 +88,10 @@ FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0
 @section
 def rmpc(out: dict) -> None:
     from ccd.control.rmpc import RMPCOptions, RobustMPC
-    from ccd.methods.rccd import Evaluator, RCCDOptions
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
     problem = ccd.problems.get("dual_tank")
-    ev = Evaluator(problem, RCCDOptions())
+    ev = Evaluator(problem, RCCDOptions.of())
     run = ev.evaluate(FEASIBLE, record=True)
     p = FEASIBLE[:4]
     steps = [(k, run.x[k], run.u[k - 1] if k else FEASIBLE[-2:], ev._previews[k])
@@ -108,7 +109,7 @@ def rmpc(out: dict) -> None:
     out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
     # horizon against mission tube on one design feasible for both (a whole mission each)
     both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
-    mission = Evaluator(problem, RCCDOptions(tube="mission"))
+    mission = Evaluator(problem, RCCDOptions.of(tube="mission"))
     assert ev.evaluate(both).feasible and mission.evaluate(both).feasible  # noqa: S101
     out["inner_eval_horizon_s"] = median_time(lambda: ev.evaluate(both), 7)
     out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(both), 7)
@@ -119,12 +120,13 @@ def rmpc(out: dict) -> None:
 @section
 def scale(out: dict) -> None:
     """Cost of one evaluation against the mission's length (exact mission tube: O(n^2))."""
-    from ccd.methods.rccd import Evaluator, RCCDOptions
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
     z = np.array([5.0, 5.0, 26.967, 5.0, 2.0, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     for t_final in (100, 200, 400):
         problem = ccd.problems.get("dual_tank", t_final=t_final)
         for tube in ("horizon", "mission"):
-            ev = Evaluator(problem, RCCDOptions(tube=tube))
+            ev = Evaluator(problem, RCCDOptions.of(tube=tube))
             assert ev.evaluate(z).feasible  # noqa: S101  (a design robust for 400 s)
             out[f"eval_per_step_{tube}_{t_final}s_us"] = (
                 median_time(lambda ev=ev: ev.evaluate(z), 3) / problem.n_steps * 1e6)

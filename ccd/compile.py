@@ -6,7 +6,12 @@ once and loaded with ``casadi.external``, runs them several times faster
 (bench/run.py: ``rmpc_step_qp_s`` with and without). The shared library is cached under
 ``$CCD_CACHE`` (default ``~/.cache/ccd``) by a hash of the function's serialisation, written
 under a temporary name and renamed, so parallel workers and later runs reuse it. Without a C
-compiler, or with ``CCD_COMPILE=0``, the function is returned as it is.
+compiler the function is returned as it is, with a warning in the log.
+
+Whether to compile is an option (the robust MPC's ``compile``). ``CCD_COMPILE=0`` only sets
+its default (None: compile when a compiler is found); an explicit ``compile=True`` is obeyed,
+and the effective value is recorded in a result's ``stats["options"]``
+(:func:`default_compile`).
 """
 
 from __future__ import annotations
@@ -23,13 +28,16 @@ import casadi as ca
 
 log = logging.getLogger("ccd")
 
-__all__ = ["compiled", "compiler_available"]
+__all__ = ["compiled", "compiler_available", "default_compile"]
+
+
+def default_compile() -> bool:
+    """The default of the ``compile`` option: a compiler is found and ``CCD_COMPILE`` is not 0."""
+    return os.environ.get("CCD_COMPILE", "1") != "0" and compiler_available() is not None
 
 
 def compiler_available() -> str | None:
     """Path of the C compiler used (``$CC``, cc or gcc), or None."""
-    if os.environ.get("CCD_COMPILE", "1") == "0":
-        return None
     for name in (os.environ.get("CC"), "cc", "gcc"):
         if name and shutil.which(name):
             return shutil.which(name)

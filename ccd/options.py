@@ -101,9 +101,9 @@ def _number(name: str, value: Any, kind: type, meta: Mapping) -> Any:
     lo, hi = meta.get("lo"), meta.get("hi")
     what = "an int" if kind is int else "a number"
     if lo is not None and (value < lo or (meta.get("lo_open") and value <= lo)):
-        raise _label(name, value, f"{what} {'>' if meta.get('lo_open') else '>='} {lo:g}")
+        raise _label(name, value, f"{what} {'>' if meta.get('lo_open') else '>='} {lo:.12g}")
     if hi is not None and value > hi:
-        raise _label(name, value, f"{what} <= {hi:g}")
+        raise _label(name, value, f"{what} <= {hi:.12g}")
     return value
 
 

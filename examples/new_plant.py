@@ -8,7 +8,9 @@ spring and a weaker damper: minimise J = k / 10 + b. The recipe:
 2. declare every signal with its unit and bounds, the profile and the uncertainty box W;
 3. register a factory; then ``ccd.solve("msd", method="olccd")`` (or "rccd") just works.
 
-Run: ``python examples/new_plant.py``.
+The initial state is fixed (at rest: ``init_lb == init_ub``); fixed decision variables leave
+rCCD's search. Run: ``python examples/new_plant.py [--max-evals N]`` (OL CCD, rCCD as in the
+paper and rCCD with the mission tube, then a 200-draw certificate of each).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 import ccd
-from ccd.model.problem import Problem, Signal
+from ccd import Problem, Signal
 
 MASS = 1.0  # kg
 
@@ -53,8 +55,22 @@ def make(*, n_steps: int = 40, dt: float = 0.1) -> Problem:
 ccd.problems.register("msd", make, replace=True)
 
 if __name__ == "__main__":
+    import argparse
+
     from ccd.report import design_table
 
-    result = ccd.solve("msd", method="olccd")
-    print(design_table([result]))
-    print(f"status: {result.status.value}; max |q| = {np.abs(result.x[:, 0]).max():.4f} m")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--max-evals", type=int, default=200, help="rCCD budget")
+    args = parser.parse_args()
+    ol = ccd.solve("msd", method="olccd")
+    budget = {"max_evals": args.max_evals, "start": "midpoint"}
+    paper = ccd.solve("msd", method="rccd", **budget)
+    mission = ccd.solve("msd", method="rccd", tube="mission", **budget)
+    print(design_table([ol, paper, mission], ["OL CCD", "rCCD", "rCCD mission"]))
+    for label, r in (("OL CCD", ol), ("rCCD", paper), ("rCCD mission", mission)):
+        line = f"{label}: status {r.status.value}"
+        if r.status.ok:
+            rep = ccd.robustness(r, n=200, seed=0)
+            line += (f"; max |q| = {np.abs(r.x[:, 0]).max():.4f} m; {rep.summary()['violating']}"
+                     f"/200 draws inside W leave a bound")
+        print(line)

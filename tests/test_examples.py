@@ -21,10 +21,20 @@ def test_new_plant_example_registers_and_solves():
     assert callable(ns["make"])
 
 
-def test_new_plant_example_runs_as_a_script():
-    out = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py")],
-                         capture_output=True, text=True, timeout=300, check=True)
-    assert "status: success" in out.stdout and "J*" in out.stdout
+def test_new_plant_example_runs_olccd_rccd_and_the_mission_tube():
+    """The example plant (fixed initial state, one input) through OL CCD, rCCD as in the paper
+    and rCCD with the mission tube, each certified on 200 draws inside W."""
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py"),
+                          "--max-evals", "60"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    assert "J*" in out and "OL CCD: status success" in out
+    lines = {line.split(":")[0]: line for line in out.splitlines() if ": status " in line}
+    assert set(lines) == {"OL CCD", "rCCD", "rCCD mission"}
+    for label in ("rCCD", "rCCD mission"):
+        assert "status budget" in lines[label] or "status success" in lines[label]
+    # the mission tube's design holds every draw; the open loop fails many
+    assert lines["rCCD mission"].endswith(" 0/200 draws inside W leave a bound")
+    assert not lines["OL CCD"].endswith(" 0/200 draws inside W leave a bound")
 
 
 def test_w_sweep_example_writes_its_summary_and_figure(tmp_path):

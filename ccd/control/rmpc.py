@@ -38,11 +38,14 @@ __all__ = ["RMPCOptions", "RobustMPC", "RMPCState", "resolve_compile"]
 
 
 def resolve_compile(value: bool | None) -> bool:
-    """The effective ``compile`` option: None means "when a C compiler is available"."""
-    if value is not None:
-        return value
-    from ccd.compile import compiler_available
-    return compiler_available() is not None
+    """Return the effective ``compile`` option (None: ``ccd.compile.default_compile()``).
+
+    An explicit True without a C compiler is False in effect (and so recorded).
+    """
+    from ccd.compile import compiler_available, default_compile
+    if value is None:
+        return default_compile()
+    return bool(value) and compiler_available() is not None
 
 
 @dataclass(frozen=True)
@@ -81,8 +84,9 @@ class RMPCOptions(ControllerOptions):
         (docs/robust-mpc.md).
     compile : bool, optional
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``).
-        Default None: when a C compiler is found (``CCD_COMPILE=0`` says none is); the
-        effective value is recorded in a result's stats.
+        Default None: when a C compiler is found, unless the environment sets
+        ``CCD_COMPILE=0`` (which changes this default only); the effective value is recorded
+        in a result's ``stats["options"]``.
     """
 
     horizon: int = option(10, lo=1)

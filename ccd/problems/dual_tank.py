@@ -5,7 +5,7 @@ design p = [C_c, C_h, T_f, R_s]. Units throughout: kg, kg/s, C (temperature diff
 kW, kJ/K, K/kW, s.
 
 The mixing temperature T_m = (m_f T_f + m_r T_r) / m_m is substituted so that no division by
-the mixed flow occurs (0/0 at zero flow; shared/TECHNICAL.md section 2)::
+the mixed flow occurs (it is 0/0 when both flows are zero)::
 
     dM_f/dt   = -m_f
     dM_r/dt   =  m_f - m_e
