@@ -29,6 +29,18 @@ class UnknownOptionError(UnknownNameError, TypeError):
     """An option name is not known (a TypeError too, like an unknown keyword argument)."""
 
 
+class DesignFileError(CCDError, ValueError):
+    """A design file is invalid (the message names the field) or cannot be read (locked)."""
+
+
+class MissingFileError(CCDError, FileNotFoundError):
+    """A file named by the user (a design, a checkpoint) does not exist."""
+
+
+class ProblemMismatchError(ProblemDefinitionError):
+    """A saved design's rebuilt problem differs from what its file stores (names the field)."""
+
+
 class SolverFailure(CCDError, RuntimeError):
     """A numerical solver did not succeed (raised only with ``on_failure="raise"``)."""
 

@@ -6,11 +6,14 @@ it pickles, compares and round-trips through :meth:`Result.save` / :func:`load`.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
+import math
 import os
 import platform
 import tempfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -19,11 +22,11 @@ import h5py
 import numpy as np
 
 from ccd.control.policy import AffineSchedule, OpenLoop, Policy, policy_from_arrays
-from ccd.errors import CCDError, ProblemDefinitionError
+from ccd.errors import CCDError, DesignFileError, MissingFileError, ProblemDefinitionError
 from ccd.model.problem import Problem
 
 __all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION",
-           "core_stats", "CORE_STATS"]
+           "core_stats", "CORE_STATS", "atomic_path", "write_text_atomic", "check_locked"]
 
 FORMAT = "ccd-design"
 FORMAT_VERSION = 2
@@ -81,6 +84,9 @@ class ProblemSummary:
     p_ub: np.ndarray
     d_nominal: np.ndarray
     source: str = ""
+    d_lb: np.ndarray | None = None       # declared ranges of the disturbances (None: not stored)
+    d_ub: np.ndarray | None = None
+    profiles: dict | None = None         # named profiles (n_steps, n_d) (None: not stored)
 
     @classmethod
     def from_problem(cls, problem: Problem, options: dict | None = None) -> ProblemSummary:
@@ -101,6 +107,8 @@ class ProblemSummary:
             w_lb=np.array(problem.w_lb), w_ub=np.array(problem.w_ub),
             p_lb=problem.lb("params"), p_ub=problem.ub("params"),
             d_nominal=np.array(problem.d_nominal), source=problem.source,
+            d_lb=problem.lb("disturbances"), d_ub=problem.ub("disturbances"),
+            profiles={str(k): np.array(v, float) for k, v in problem.profiles.items()},
         )
 
 
@@ -170,22 +178,78 @@ class Result:
         """Write the result to an HDF5 file, whole or not at all.
 
         The file is written under a temporary name in the target folder and renamed into
-        place; on any error the temporary file is removed and the target is untouched.
+        place, with the permissions the user's umask gives a new file; on any error (or an
+        interruption) the temporary file is removed and the target is untouched.
+
+        Raises
+        ------
+        ProblemDefinitionError
+            If ``path`` is a folder.
+        DesignFileError
+            If the target is an HDF5 file held open by another writer (it is left alone).
         """
         path = Path(path)
         if path.is_dir():
             raise ProblemDefinitionError(f"save path {str(path)!r} is a folder; expected a file.")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            with h5py.File(tmp, "w") as f:
-                _write(f, self)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        check_locked(path)
+        with atomic_path(path, suffix=".tmp") as tmp, h5py.File(tmp, "w") as f:
+            _write(f, self)
         return path
+
+
+def _umask() -> int:
+    """Return the process's umask (read without changing it where the platform allows)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    old = os.umask(0o022)  # elsewhere: read it by setting it, and put it back at once
+    os.umask(old)
+    return old
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it onto ``path``.
+
+    The file gets the permissions of a new file under the user's umask (0666 & ~umask), not
+    the temporary file's 0600. On any exception, KeyboardInterrupt included, the temporary
+    file is removed and ``path`` is untouched. The folder is created if needed.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def check_locked(path: str | os.PathLike) -> None:
+    """Raise DesignFileError if ``path`` is an HDF5 file another process holds open to write."""
+    path = Path(path)
+    if not path.is_file():
+        return
+    try:
+        with h5py.File(path, "r"):
+            pass
+    except BlockingIOError as exc:
+        raise DesignFileError(_locked_message(path)) from exc
+    except OSError:  # not HDF5 (or unreadable): replacing it is the user's call
+        pass
+
+
+def _locked_message(path: Path) -> str:
+    return (f"{str(path)!r} is locked by another writer (an HDF5 program has it open for "
+            "writing); wait until it closes the file, or set HDF5_USE_FILE_LOCKING=FALSE to "
+            "read it anyway.")
 
 
 CORE_STATS = {
@@ -199,7 +263,7 @@ CORE_STATS = {
 
 def core_stats(*, evaluations: int, t_total_s: float, stop_reason: str, trace: list,
                options: dict) -> dict:
-    """The typed core of every result's stats (:data:`CORE_STATS`), checked."""
+    """Return the typed core of every result's stats (:data:`CORE_STATS`), checked."""
     out = {"evaluations": int(evaluations), "t_total_s": float(t_total_s),
            "stop_reason": str(stop_reason),
            "trace": [[int(t[0]), float(t[1]), float(t[2])] for t in trace],
@@ -210,14 +274,8 @@ def core_stats(*, evaluations: int, t_total_s: float, stop_reason: str, trace: l
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write a text file whole or not at all (a temporary file, renamed into place)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
     return path
 
 
@@ -269,6 +327,15 @@ def _write(f: h5py.File, r: Result) -> None:
     g.create_dataset("path_names", data=_str_array(s.path_names))
     for key in _SUMMARY_ARRAYS:
         g.create_dataset(key, data=np.asarray(getattr(s, key), float))
+    for key in ("d_lb", "d_ub"):
+        if getattr(s, key) is not None:
+            g.create_dataset(key, data=np.asarray(getattr(s, key), float))
+    if s.profiles is not None:
+        names = list(s.profiles)
+        g.create_dataset("profile_names", data=_str_array(names))
+        shape = (len(names), *np.shape(s.d_nominal))
+        g.create_dataset("profiles", data=np.array(
+            [np.asarray(s.profiles[n], float) for n in names]).reshape(shape))
     g = f.create_group("design")
     for key in ("p", "x0", "u0"):
         g.create_dataset(key, data=np.asarray(getattr(r, key), float))
@@ -295,78 +362,233 @@ def _json_default(obj: Any) -> Any:
 def load(path: str | os.PathLike) -> Result:
     """Read a result written by :meth:`Result.save` (format versions 1 and 2).
 
+    Every field is checked as it is read: its presence, its type, its shape against the
+    names the file declares, and finiteness where a design needs it. Loading does not rebuild
+    the problem (a file whose plant cannot be found still loads, shows and plots):
+    ``ccd.rebuild.problem_for`` does, and checks it against what the file stores.
+
     Raises
     ------
-    CCDError
-        If the file is not a ccd design file, has an unsupported format version, or misses
-        or garbles a field (the message names it).
-    FileNotFoundError
-        If the file does not exist.
+    MissingFileError
+        If the file does not exist (also a FileNotFoundError).
+    DesignFileError
+        If the file is not a ccd design file, has an unsupported format version, misses or
+        garbles a field (the message names it), or is locked by another writer.
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"no such result file: {str(path)!r}")
+        raise MissingFileError(f"no such result file: {str(path)!r}")
+    if path.is_dir():
+        raise DesignFileError(f"{str(path)!r} is a folder; expected a ccd design file.")
     try:
         f = h5py.File(path, "r")
+    except BlockingIOError as exc:
+        raise DesignFileError(_locked_message(path)) from exc
+    except PermissionError as exc:
+        raise DesignFileError(f"{str(path)!r} cannot be read: permission denied.") from exc
     except OSError as exc:
-        raise CCDError(f"{str(path)!r} is not an HDF5 file: {exc}") from exc
+        raise DesignFileError(f"{str(path)!r} is not an HDF5 file: "
+                              f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from exc
     with f:
-        if f.attrs.get("format") != FORMAT:
-            raise CCDError(
-                f"{str(path)!r} has format {f.attrs.get('format')!r}; expected {FORMAT!r}."
-            )
+        reader = _Reader(f, path)
+        fmt = reader.attr(f, "format", "str", where="format")
+        if fmt != FORMAT:
+            raise DesignFileError(f"{str(path)!r} has format {fmt!r}; expected {FORMAT!r}.")
+        raw = f.attrs.get("format_version", None)
         try:
-            version = int(f.attrs.get("format_version", -1))
-        except (TypeError, ValueError):
+            version = int(raw) if not isinstance(raw, bool | np.bool_) and float(raw) == int(
+                raw) else -1
+        except (TypeError, ValueError, OverflowError):
             version = -1
         if version not in READS:
-            raise CCDError(f"{str(path)!r} has format_version "
-                           f"{f.attrs.get('format_version')!r}; this ccd reads {READS}.")
+            raise DesignFileError(f"{str(path)!r} has format_version {raw!r}; this ccd reads "
+                                  f"{READS}.")
         try:
-            return _read(f, version)
+            return reader.result(version)
         except CCDError:
             raise
-        except (KeyError, ValueError, TypeError, IndexError, json.JSONDecodeError) as exc:
-            raise CCDError(f"{str(path)!r} is not a valid ccd design file: "
-                           f"{type(exc).__name__}: {exc}") from exc
+        except Exception as exc:  # whatever a damaged file makes h5py or numpy raise
+            first = str(exc).splitlines()[0] if str(exc) else ""
+            raise DesignFileError(f"{str(path)!r}: field {reader.where} cannot be read: "
+                                  f"{type(exc).__name__}: {first}") from exc
 
 
 def _strings(values) -> tuple[str, ...]:
     return tuple(v.decode() if isinstance(v, bytes) else str(v) for v in values)
 
 
-def _read(f: h5py.File, version: int) -> Result:
-    g = f["problem"]
-    strs = {f"{grp}_{kind}": _strings(g[f"{grp}_{kind}"][()])
-            for grp in _NAME_GROUPS for kind in ("names", "units")}
-    const_names = _strings(g.attrs["constants"])
-    summary = ProblemSummary(
-        name=str(f.attrs["problem"]), options=json.loads(g.attrs["options_json"]),
-        dt=float(g.attrs["dt"]), n_steps=int(g.attrs["n_steps"]),
-        constants={k: float(g.attrs[k]) for k in const_names},
-        path_names=_strings(g["path_names"][()]),
-        **strs, **{k: g[k][()] for k in _SUMMARY_ARRAYS},
-        source=str(g.attrs.get("source", "")),
-    )
-    method = str(f.attrs["method"])
-    traj = {k: f["trajectory"][k][()] for k in ("t", "x", "u", "d")}
-    policy = None
-    if version >= 2:
-        if "policy" in f:
-            g = f["policy"]
-            policy = policy_from_arrays(str(g.attrs["kind"]), {k: g[k][()] for k in g})
-    elif "schedule" in f:  # version 1: an rCCD schedule, or an open-loop OL CCD design
-        policy = AffineSchedule(**{k: f["schedule"][k][()] for k in AffineSchedule.FIELDS})
-    elif method == "olccd":
-        policy = OpenLoop(np.asarray(traj["u"], float))
-    return Result(
-        method=method, status=Status(str(f.attrs["status"])),
-        message=str(f.attrs["message"]), objective=float(f.attrs["objective"]),
-        **{k: f["design"][k][()] for k in ("p", "x0", "u0")}, **traj,
-        problem=summary, policy=policy,
-        stats=json.loads(f.attrs["stats_json"]),
-        provenance=json.loads(f.attrs["provenance_json"]),
-    )
+class _Reader:
+    """Reads and checks one design file's fields, naming each in its errors."""
+
+    def __init__(self, f: h5py.File, path: Path) -> None:
+        self.f, self.path, self.where = f, path, "/"
+
+    def fail(self, what: str, expected: str) -> DesignFileError:
+        return DesignFileError(f"{str(self.path)!r}: {self.where} {what}; expected {expected}.")
+
+    def attr(self, obj, name: str, kind: str, where: str | None = None, default=...):
+        """Read an attribute as ``kind``: "str", "float", "int", "json" (a mapping) or "names"."""
+        self.where = where or f"{obj.name.rstrip('/')}@{name}"
+        if name not in obj.attrs:
+            if default is not ...:
+                return default
+            raise DesignFileError(f"{str(self.path)!r}: attribute {self.where} is missing.")
+        value = obj.attrs[name]
+        if isinstance(value, np.ndarray) and kind != "names":
+            if value.size != 1:
+                raise self.fail(f"is an array of shape {value.shape}", f"one {kind}")
+            value = value.reshape(-1)[0]
+        if isinstance(value, bytes):
+            value = value.decode(errors="replace")
+        if kind == "str":
+            if not isinstance(value, str | np.str_):
+                raise self.fail(f"= {value!r}", "a string")
+            return str(value)
+        if kind in ("float", "int"):
+            if isinstance(value, bool | np.bool_) or not isinstance(
+                    value, int | float | np.integer | np.floating):
+                raise self.fail(f"= {value!r}", "a number")
+            if kind == "int":
+                if not float(value).is_integer():
+                    raise self.fail(f"= {value!r}", "an integer")
+                return int(value)
+            return float(value)
+        if kind == "json":
+            if not isinstance(value, str | np.str_):
+                raise self.fail(f"= {value!r}", "a JSON text")
+            try:
+                out = json.loads(str(value))
+            except json.JSONDecodeError as exc:
+                raise self.fail(f"is not valid JSON ({exc.msg} at character {exc.pos})",
+                                "a JSON object") from None
+            if not isinstance(out, dict):
+                raise self.fail(f"is JSON {type(out).__name__}", "a JSON object")
+            return out
+        if kind == "names":
+            arr = np.atleast_1d(np.asarray(value))
+            if arr.ndim != 1 or arr.dtype.kind not in "OSU":
+                raise self.fail(f"= {value!r}", "a list of names")
+            return _strings(arr)
+        raise ValueError(kind)
+
+    def node(self, key: str, kind=h5py.Dataset):
+        self.where = "/" + key
+        if key not in self.f:
+            raise DesignFileError(f"{str(self.path)!r}: {self.where} is missing.")
+        obj = self.f[key]
+        if not isinstance(obj, kind):
+            expected = "a dataset" if kind is h5py.Dataset else "a group"
+            raise self.fail(f"is a {type(obj).__name__}", expected)
+        return obj
+
+    def names(self, key: str) -> tuple[str, ...]:
+        ds = self.node(key)
+        if ds.dtype.kind not in "OSU" or ds.ndim != 1:
+            raise self.fail(f"has dtype {ds.dtype} and shape {ds.shape}", "a list of strings")
+        return _strings(ds[()])
+
+    def array(self, key: str, shape: tuple, *, finite: bool = False, nan: bool = True):
+        """Read a float array of a shape (``finite``: no NaN/inf; ``nan``: NaN allowed)."""
+        ds = self.node(key)
+        if ds.dtype.kind not in "fiub":
+            raise self.fail(f"has dtype {ds.dtype}", "float64 numbers")
+        if ds.shape != tuple(shape):
+            raise self.fail(f"has shape {ds.shape}", f"shape {tuple(shape)}")
+        arr = np.asarray(ds[()], float)
+        if finite and not np.all(np.isfinite(arr)):
+            raise self.fail("holds a non-finite value", "finite numbers")
+        if not nan and np.any(np.isnan(arr)):
+            raise self.fail("holds NaN", "numbers (infinite bounds allowed, not NaN)")
+        return arr
+
+    def result(self, version: int) -> Result:
+        f = self.f
+        g = self.node("problem", h5py.Group)
+        strs = {f"{grp}_{kind}": self.names(f"problem/{grp}_{kind}")
+                for grp in _NAME_GROUPS for kind in ("names", "units")}
+        for grp in _NAME_GROUPS:
+            if len(strs[f"{grp}_names"]) != len(strs[f"{grp}_units"]):
+                self.where = f"/problem/{grp}_units"
+                raise self.fail(f"has {len(strs[f'{grp}_units'])} units for "
+                                f"{len(strs[f'{grp}_names'])} names", "one unit per name")
+        n_x, n_u, n_d, n_p = (len(strs[f"{g_}_names"]) for g_ in _NAME_GROUPS)
+        dt = self.attr(g, "dt", "float")
+        if not (math.isfinite(dt) and dt > 0):
+            raise self.fail(f"= {dt!r}", "a positive sample time (s)")
+        n = self.attr(g, "n_steps", "int")
+        if n < 1:
+            raise self.fail(f"= {n!r}", "an int >= 1")
+        const_names = self.attr(g, "constants", "names", default=())
+        constants = {k: self.attr(g, k, "float") for k in const_names}
+        shapes = {"x_lb": (n_x,), "x_ub": (n_x,), "x0_lb": (n_x,), "x0_ub": (n_x,),
+                  "u_lb": (n_u,), "u_ub": (n_u,), "du_max": (n_u,), "w_lb": (n_d,),
+                  "w_ub": (n_d,), "p_lb": (n_p,), "p_ub": (n_p,), "d_nominal": (n, n_d)}
+        arrays = {k: self.array(f"problem/{k}", shapes[k], nan=False,
+                                finite=k in ("w_lb", "w_ub", "d_nominal"))
+                  for k in _SUMMARY_ARRAYS}
+        extra: dict[str, Any] = {}
+        for key in ("d_lb", "d_ub"):
+            if key in g:
+                extra[key] = self.array(f"problem/{key}", (n_d,), nan=False)
+        if "profile_names" in g:
+            names = self.names("problem/profile_names")
+            stack = self.array("problem/profiles", (len(names), n, n_d), finite=True)
+            extra["profiles"] = dict(zip(names, stack, strict=True))
+        summary = ProblemSummary(
+            name=self.attr(f, "problem", "str"),
+            options=self.attr(g, "options_json", "json", default={}),
+            dt=dt, n_steps=n, constants=constants,
+            path_names=self.names("problem/path_names"),
+            **strs, **arrays, source=self.attr(g, "source", "str", default=""), **extra)
+        method = self.attr(f, "method", "str")
+        status_text = self.attr(f, "status", "str")
+        try:
+            status = Status(status_text)
+        except ValueError:
+            raise self.fail(f"= {status_text!r}", "one of " + ", ".join(
+                repr(s.value) for s in Status)) from None
+        design = {k: self.array(f"design/{k}", (size,), finite=True)
+                  for k, size in (("p", n_p), ("x0", n_x), ("u0", n_u))}
+        traj = {"t": self.array("trajectory/t", (n + 1,), finite=True),
+                "x": self.array("trajectory/x", (n + 1, n_x)),
+                "u": self.array("trajectory/u", (n, n_u)),
+                "d": self.array("trajectory/d", (n, n_d), finite=True)}
+        policy = self.policy(version, method, status, n, n_x, n_u, traj)
+        return Result(
+            method=method, status=status, message=self.attr(f, "message", "str"),
+            objective=self.attr(f, "objective", "float"), **design, **traj,
+            problem=summary, policy=policy,
+            stats=self.attr(f, "stats_json", "json"),
+            provenance=self.attr(f, "provenance_json", "json", default={}),
+        )
+
+    def policy(self, version, method, status, n, n_x, n_u, traj):
+        shapes = {"c": (n, n_u), "K": (n, n_u, n_x), "x_e": (n, n_x), "u_e": (n, n_u),
+                  "u": (n, n_u)}
+        group = "policy" if version >= 2 else "schedule"
+        if group in self.f:
+            g = self.node(group, h5py.Group)
+            kind = self.attr(g, "kind", "str") if version >= 2 else AffineSchedule.kind
+            from ccd.control.policy import POLICY_KINDS
+            if kind not in POLICY_KINDS:
+                from ccd.errors import unknown_name
+                raise unknown_name(f"policy kind in {str(self.path)!r}:", kind, POLICY_KINDS)
+            arrays = {}
+            for key in POLICY_KINDS[kind].FIELDS:  # a registered kind's own arrays: any shape
+                shape = shapes[key] if key in shapes else self.node(f"{group}/{key}").shape
+                arrays[key] = self.array(f"{group}/{key}", shape, finite=True)
+            return policy_from_arrays(kind, arrays)
+        if version == 1 and method == "olccd":  # version 1: the OL design's own inputs
+            self.where = "/trajectory/u"
+            if not np.all(np.isfinite(traj["u"])):
+                raise self.fail("holds a non-finite value", "the finite inputs of an OL CCD "
+                                "design (version 1 deploys them)")
+            return OpenLoop(np.asarray(traj["u"], float))
+        if status in (Status.SUCCESS, Status.BUDGET):
+            self.where = f"/{group}"
+            raise self.fail(f"is missing but the status is {status.value!r}",
+                            "the policy a feasible design deploys (never a silent fallback)")
+        return None
 
 
 def results_equal(a: Result, b: Result) -> bool:
@@ -384,6 +606,8 @@ def _equal(a: Any, b: Any) -> bool:
     if isinstance(a, ProblemSummary | AffineSchedule | OpenLoop):
         return type(a) is type(b) and all(
             _equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return set(a) == set(b) and all(_equal(a[k], b[k]) for k in a)
     if isinstance(a, tuple | list) and isinstance(b, tuple | list):
         return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
     return a == b

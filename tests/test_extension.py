@@ -51,7 +51,7 @@ class RandomSearch:
         points = [start] + [rng.uniform(lb, ub) for _ in range(budget - 1)]
         for i in range(0, budget, 8):
             if evaluate_block(points[i:i + 8]) is None:
-                return SearchOutcome("stopped by the method", False, True)
+                return SearchOutcome("stopped by the method", False)
         return SearchOutcome("budget spent", False)
 
 

@@ -2,11 +2,12 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 import ccd
 from ccd.linalg import check_stabilizable, controllable_decomposition, dlqr, lqr_gain_function
 from ccd.model.plant import linearize
-from tests.strategies import dual_tank_points
+from tests.strategies import dual_tank_points, matrices, unit_floats
 
 PROBLEM = ccd.problems.get("dual_tank")
 X_SCALE = np.array([1.0, 1.0, 5.0, 40.0, 40.0])
@@ -48,22 +49,33 @@ def test_t_r_loses_controllability_at_zero_loop_flow(maps):
 
 @st.composite
 def systems_with_uncontrollable_block(draw):
+    """(A, B) with a known controllable dimension n_c in a badly scaled, non-orthogonal basis.
+
+    In the decomposed coordinates (A_t, B_t) = ([[A_cc, A_cu], [0, A_uu]], [[B_c], [0]]) and
+    (A_cc, B_c) is controllable by construction: A_cc upper Hessenberg with its subdiagonal in
+    [0.5, 1] and B_c's first column 0.5..1 times e_1 (the staircase form of a controllable
+    pair, made general by the orthogonal factor of the change of basis); every other entry in
+    [-1, 1]. x = T x_t with T = S Q (I + 0.3 U): S diagonal 10^(-2..2), Q orthogonal, U
+    strictly upper triangular.
+    """
     n_c = draw(st.integers(1, 4))
     n_u = draw(st.integers(0, 3))
     m = draw(st.integers(1, 2))
-    seed = draw(st.integers(0, 2**32 - 1))
-    rng = np.random.default_rng(seed)
     n = n_c + n_u
-    Acc = rng.normal(size=(n_c, n_c))
-    Bc = rng.normal(size=(n_c, m))
-    Acu = rng.normal(size=(n_c, n_u))
-    Auu = rng.normal(size=(n_u, n_u))
+    Acc = np.triu(draw(matrices(n_c, n_c)), -1)
+    idx = np.arange(1, n_c)
+    Acc[idx, idx - 1] = draw(arrays(np.float64, n_c - 1, elements=unit_floats(0.5, 1.0)))
+    Bc = np.zeros((n_c, m))
+    Bc[0, 0] = draw(unit_floats(0.5, 1.0))
+    Bc[:, 1:] = draw(matrices(n_c, m - 1))
+    Acu = draw(matrices(n_c, n_u))
+    Auu = draw(matrices(n_u, n_u))
     At = np.block([[Acc, Acu], [np.zeros((n_u, n_c)), Auu]])
     Bt = np.vstack([Bc, np.zeros((n_u, m))])
     # a well-conditioned but non-orthogonal change of basis, and badly scaled states
-    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
-    S = np.diag(10.0 ** rng.uniform(-2, 2, size=n))
-    T = S @ Q @ (np.eye(n) + 0.3 * np.triu(rng.normal(size=(n, n)), 1))
+    Q, _ = np.linalg.qr(draw(matrices(n, n)))
+    S = np.diag(10.0 ** draw(arrays(np.float64, n, elements=unit_floats(-2.0, 2.0))))
+    T = S @ Q @ (np.eye(n) + 0.3 * np.triu(draw(matrices(n, n)), 1))
     A = T @ At @ np.linalg.inv(T)
     B = T @ Bt
     return A, B, n_c, T[:, :n_c], np.diag(S)
@@ -107,6 +119,9 @@ def test_decomposition_rejects_bad_shapes():
         controllable_decomposition(np.eye(2), np.ones((2, 1)), x_scale=[1, -1])
 
 
+# A drawn A_cc may be singular (a sampled plant's never is): SB02OD's pencil then has infinite
+# eigenvalues, which slycot reports by dividing by their beta = 0 (RuntimeWarnings)
+@pytest.mark.filterwarnings("ignore::RuntimeWarning:slycot.synthesis")
 @given(systems_with_uncontrollable_block())
 def test_doubling_gain_equals_slicot_lqr_and_detects_a_broken_decomposition(system):
     A, B, n_c, _, scale = system

@@ -1,10 +1,9 @@
 import numpy as np
 from hypothesis import given
-from hypothesis import strategies as st
 
 import ccd
 from ccd.model.plant import linearize, rollout
-from tests.strategies import dual_tank_points
+from tests.strategies import dual_tank_inputs, dual_tank_loads, dual_tank_points
 
 PROBLEM = ccd.problems.get("dual_tank")
 
@@ -44,18 +43,34 @@ def test_rk4_agrees_with_cvodes(maps, point):
     assert np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3)) < 1e-6
 
 
-@given(st.integers(0, 2**32 - 1), dual_tank_points(PROBLEM))
-def test_total_mass_plus_exit_integral_is_conserved(maps, seed, point):
+N_MASS = 30
+
+
+@given(dual_tank_points(PROBLEM), dual_tank_inputs(PROBLEM, N_MASS),
+       dual_tank_loads(PROBLEM, N_MASS))
+def test_total_mass_plus_exit_integral_is_conserved(maps, point, U, D):
     x0, _, _, p = point
-    rng = np.random.default_rng(seed)
-    n = 30
-    U = rng.uniform(PROBLEM.lb("inputs"), PROBLEM.ub("inputs"), size=(n, 2))
-    D = PROBLEM.d_nominal[:n] + rng.uniform(PROBLEM.w_lb, PROBLEM.w_ub, size=(n, 3))
-    for F in (maps["F"],):
-        X = rollout(F, x0, U, D, p)
-        exited = np.concatenate([[0.0], np.cumsum(D[:, 2] * PROBLEM.dt)])
-        invariant = X[:, 0] + X[:, 1] + exited
-        assert np.max(np.abs(invariant - invariant[0])) < 1e-12 * max(1, abs(invariant[0])) * n
+    X = rollout(maps["F"], x0, U, D, p)
+    exited = np.concatenate([[0.0], np.cumsum(D[:, 2] * PROBLEM.dt)])
+    invariant = X[:, 0] + X[:, 1] + exited
+    assert np.max(np.abs(invariant - invariant[0])) < 1e-12 * max(1, abs(invariant[0])) * N_MASS
+
+
+@given(dual_tank_points(PROBLEM), dual_tank_inputs(PROBLEM, 4), dual_tank_loads(PROBLEM, 4))
+def test_strategies_draw_inside_the_problem_bounds(point, U, D):
+    """The property tests' data: states, inputs, parameters and loads inside their bounds,
+    the load sequences the nominal profile plus a point of W at every step."""
+    x, u, d, p = point
+    for v, group in ((x, "states"), (u, "inputs"), (p, "params"), (U, "inputs")):
+        assert np.all(v >= PROBLEM.lb(group)) and np.all(v <= PROBLEM.ub(group)), group
+    d_lb = np.array([s.lb for s in PROBLEM.disturbances])
+    d_ub = np.array([s.ub for s in PROBLEM.disturbances])
+    assert np.all(d >= d_lb) and np.all(d <= d_ub) and np.all(D >= d_lb) and np.all(D <= d_ub)
+    w = D - PROBLEM.d_nominal[:4]
+    slack = 1e-12 * np.abs(PROBLEM.d_nominal[:4])  # the sum rounds once
+    assert np.all(w >= PROBLEM.w_lb - slack) and np.all(w <= PROBLEM.w_ub + slack)
+    assert np.all(d >= PROBLEM.d_nominal.min(axis=0) + PROBLEM.w_lb)
+    assert np.all(d <= PROBLEM.d_nominal.max(axis=0) + PROBLEM.w_ub)
 
 
 def test_cvodes_conserves_mass_too(maps):
@@ -86,8 +101,12 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
     if compiler_available():
         assert fast is not maps["F"] and list((tmp_path / "cache").glob("*.so"))
     assert np.array_equal(np.array(fast(*args)), np.array(maps["F"](*args)))
+    # CCD_COMPILE=0 changes the compile option's default only; an explicit request is obeyed
+    from ccd.compile import default_compile
+    from ccd.control.rmpc import resolve_compile
     monkeypatch.setenv("CCD_COMPILE", "0")
-    assert compiled(maps["F"]) is maps["F"]
+    assert not default_compile() and not resolve_compile(None)
+    assert resolve_compile(True) is bool(compiler_available())
     monkeypatch.setenv("CCD_COMPILE", "1")
     monkeypatch.setenv("CC", "/nonexistent/cc")
     monkeypatch.setenv("CCD_CACHE", str(tmp_path / "other"))

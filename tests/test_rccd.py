@@ -29,8 +29,26 @@ def test_evaluation_is_feasible_and_records_a_consistent_schedule(dual_tank):
     s = run.schedule
     assert s.c.shape == (100, 2) and s.K.shape == (100, 2, 5)
     assert s.x_e.shape == (100, 5) and s.u_e.shape == (100, 2)
-    # the design run applies u = c + u_e at x = x_e: the deployed law reproduces it
-    assert np.allclose(s.x_e, run.x[:-1]) and np.allclose(s.c + s.u_e, run.u)
+    # the deployed law on the RK4 map from x0 under the nominal profile is the design run
+    # (at x = x_e it applies u = c + u_e): the schedule is recorded at the right points
+    F = one_step_map(dual_tank)
+    u_lb, u_ub = dual_tank.lb("inputs"), dual_tank.ub("inputs")
+    p, x0, u0 = ev.split(FEASIBLE)
+    x, X, U = x0, [x0], []
+    for k in range(dual_tank.n_steps):
+        U.append(s.inputs(k, x, u_lb, u_ub))
+        x = np.array(F(x, U[-1], dual_tank.d_nominal[k], p)).ravel()
+        X.append(x)
+    x_range = dual_tank.ub("states") - dual_tank.lb("states")
+    assert np.max(np.abs(np.array(X) - run.x) / x_range) < 1e-12
+    assert np.max(np.abs(np.array(U) - run.u) / (u_ub - u_lb)) < 1e-12
+    # the robust rows of step k's first input hold for every w: inside the input bounds and
+    # rate limits (|u_k - u_{k-1}| <= du_max from u_{-1} = u0), up to the QP check's tolerance
+    tol = ev.controller.options.check_tol
+    rate = np.abs(np.diff(np.vstack([u0, run.u]), axis=0))
+    assert np.all(rate <= dual_tank.du_max * (1 + 2 * tol))
+    assert np.all(run.u >= u_lb - tol * (u_ub - u_lb)) and np.all(run.u <= u_ub + tol * (
+        u_ub - u_lb))
 
 
 def test_infeasible_evaluation_is_graded(dual_tank):

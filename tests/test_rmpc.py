@@ -6,22 +6,24 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.optimize
-from hypothesis import given, settings
+from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 
 import ccd
 from ccd.control.rmpc import RMPCOptions, RobustMPC
 from ccd.model.plant import linearize
 from ccd.model.problem import Problem, Signal
+from tests.strategies import linear_plants, matrices
 
 
-def linear_problem(seed: int, n: int, m: int, nd: int, w: float) -> Problem:
-    """A random continuous-time linear plant with box bounds (one-step map: RK4, exact
-    enough; the robust MPC works on its linearisation, which is the map itself)."""
-    rng = np.random.default_rng(seed)
-    Ac = rng.normal(size=(n, n)) * 0.5 - np.eye(n)
-    Bc = rng.normal(size=(n, m))
-    Ec = rng.normal(size=(n, nd)) * 0.5
+def linear_problem_of(Ac, Bc, Ec, d_nominal, w: float) -> Problem:
+    """A continuous-time linear plant dx/dt = Ac x + Bc u + Ec d with box bounds (one-step
+    map: RK4, exact enough; the robust MPC works on its linearisation, which is the map
+    itself). States and inputs in [-1, 1], input rates 0.6, W = [-w, w]^nd, the mission as
+    long as ``d_nominal`` (n_steps, nd)."""
+    Ac, Bc, Ec = (np.asarray(a, float) for a in (Ac, Bc, Ec))
+    d_nominal = np.asarray(d_nominal, float)
+    n, m, nd = Ac.shape[0], Bc.shape[1], Ec.shape[1]
 
     def dynamics(x, u, d, p):
         return ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u) + ca.mtimes(ca.DM(Ec), d)
@@ -32,10 +34,20 @@ def linear_problem(seed: int, n: int, m: int, nd: int, w: float) -> Problem:
         inputs=tuple(Signal(f"u{i}", "-", -1.0, 1.0, rate=0.6) for i in range(m)),
         disturbances=tuple(Signal(f"d{i}", "-") for i in range(nd)),
         params=(Signal("unused", "-", 0.0, 1.0),),
-        dynamics=dynamics, objective=lambda p, x0: p[0], dt=0.2, n_steps=6,
-        d_nominal=0.1 * rng.normal(size=(6, nd)), w_lb=-w * np.ones(nd),
+        dynamics=dynamics, objective=lambda p, x0: p[0], dt=0.2,
+        n_steps=d_nominal.shape[0], d_nominal=d_nominal, w_lb=-w * np.ones(nd),
         w_ub=w * np.ones(nd),
     )
+
+
+def linear_problem(seed: int, n: int, m: int, nd: int, w: float) -> Problem:
+    """A fixed random linear plant (numpy seed) for the example-based tests; the property
+    tests draw theirs with ``tests.strategies.linear_plants``."""
+    rng = np.random.default_rng(seed)
+    Ac = rng.normal(size=(n, n)) * 0.5 - np.eye(n)
+    Bc = rng.normal(size=(n, m))
+    Ec = rng.normal(size=(n, nd)) * 0.5
+    return linear_problem_of(Ac, Bc, Ec, 0.1 * rng.normal(size=(6, nd)), w)
 
 
 def simulate_rows(mpc, lin, K, preview, x_e, u_e, C, W):
@@ -89,20 +101,32 @@ def scenario_qp(mpc, lin, K, preview, x_e, u_e, vertices):
     return res.x, viol < 1e-7 and res.success
 
 
+def controllable_gain(mpc, lin):
+    """The step's LQR gain; a drawn plant with no controllable direction (B = 0, which the
+    controller reports as an infeasible step, not a QP) is rejected."""
+    try:
+        return mpc.gain(lin)[0]
+    except ccd.NotStabilizableError:
+        reject()
+
+
 @settings(max_examples=25, deadline=None)
-@given(st.integers(0, 10**6), st.integers(2, 3), st.integers(1, 2), st.integers(1, 2),
-       st.sampled_from([0.02, 0.1, 0.3]), st.sampled_from([2, 3]))
-def test_tightened_qp_equals_vertex_enumeration(seed, n, m, nd, w, horizon):
-    pr = linear_problem(seed, n, m, nd, w)
-    mpc = RobustMPC(pr, RMPCOptions(horizon=horizon))
-    rng = np.random.default_rng(seed + 1)
-    x = rng.uniform(-0.5, 0.5, n)
-    u_prev = rng.uniform(-0.3, 0.3, m)
+@given(st.data())
+def test_tightened_qp_equals_vertex_enumeration(data):
+    n, m, nd = data.draw(st.integers(2, 3)), data.draw(st.integers(1, 2)), data.draw(
+        st.integers(1, 2))
+    w = data.draw(st.sampled_from([0.02, 0.1, 0.3]))
+    horizon = data.draw(st.sampled_from([2, 3]))
+    pr = linear_problem_of(*data.draw(linear_plants(n, m, nd)), w)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=horizon, compile=False))
+    x = data.draw(matrices(1, n, -0.5, 0.5))[0]
+    u_prev = data.draw(matrices(1, m, -0.3, 0.3))[0]
     preview = pr.d_nominal[:horizon]
     p = np.array([0.5])
-    out, _ = mpc.step(0, x, u_prev, preview, p, mpc.initial_state(x, u_prev, p))
     lin = linearize(mpc.lin, x, u_prev, preview[0], p)
-    K = out.K if out.feasible else mpc.gain(lin)[0]
+    K = controllable_gain(mpc, lin)
+    out, _ = mpc.step(0, x, u_prev, preview, p, mpc.initial_state(x, u_prev, p))
+    assert np.array_equal(out.K, K)  # the step's gain: the reference rows use the same K
     corners = [np.array(v) for v in itertools.product(*[(lo, hi) for lo, hi in
                zip(np.tile(pr.w_lb, horizon), np.tile(pr.w_ub, horizon), strict=True)])]
     C_ref, feasible_ref = scenario_qp(mpc, lin, K, preview, x, u_prev, corners)
@@ -112,19 +136,25 @@ def test_tightened_qp_equals_vertex_enumeration(seed, n, m, nd, w, horizon):
 
 
 @settings(max_examples=10, deadline=None)
-@given(st.integers(0, 10**6))
-def test_margin_is_the_lp_maximum_per_row(seed):
-    pr = linear_problem(seed, 3, 2, 2, 0.2)
-    mpc = RobustMPC(pr, RMPCOptions(horizon=3))
+@given(linear_plants(3, 2, 2))
+def test_margin_is_the_lp_maximum_per_row(plant):
+    pr = linear_problem_of(*plant, 0.2)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=3, compile=False))
     x, u = np.full(3, 0.1), np.zeros(2)
     lin = linearize(mpc.lin, x, u, pr.d_nominal[0], np.array([0.5]))
-    K = mpc.gain(lin)[0]
+    try:
+        K = mpc.gain(lin)[0]
+    except ccd.NotStabilizableError:  # B = 0: any gain has these margins, K = 0 too
+        K = np.zeros((2, 3))
     Zc, z0, Zw, Ze, Zu = mpc.row_maps(lin, K, pr.d_nominal[:3], x, u, pr.d_nominal[0])
     bounds = list(zip(np.tile(pr.w_lb, 3), np.tile(pr.w_ub, 3), strict=True))
     margin = np.abs(Zw) @ np.tile(mpc.w_r, 3) + Zw @ np.tile(mpc.w_c, 3)
+    # HiGHS's default dual tolerance (1e-7) leaves a variable with a tiny cost at either
+    # bound: a drawn E with an entry ~1e-7 moves the "optimum" by ~1e-8; ask for its tightest
+    highs = {"dual_feasibility_tolerance": 1e-10, "primal_feasibility_tolerance": 1e-10}
     for r in range(Zw.shape[0]):
-        lp = scipy.optimize.linprog(-Zw[r], bounds=bounds, method="highs")
-        assert abs(-lp.fun - margin[r]) < 1e-10
+        lp = scipy.optimize.linprog(-Zw[r], bounds=bounds, method="highs", options=highs)
+        assert lp.status == 0 and abs(-lp.fun - margin[r]) < 1e-10
 
 
 def test_zero_uncertainty_gives_the_nominal_mpc():

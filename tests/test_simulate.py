@@ -73,6 +73,14 @@ def test_figures_are_written_and_non_empty(tmp_path, olccd_result, rccd_small, d
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cs2.png", "rob.png"]
 
 
+def markdown_table(text: str) -> tuple[list[str], list[list[str]]]:
+    """(header, body rows) of the first markdown table in ``text``, cells stripped."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("|")]
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    assert len(cells) >= 2 and set("".join(cells[1])) <= set("-:"), text
+    return cells[0], cells[2:]
+
+
 def test_reproduce_end_to_end_small(tmp_path):
     import json
 
@@ -83,8 +91,18 @@ def test_reproduce_end_to_end_small(tmp_path):
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["designs"]["olccd"]["objective_kg"] == summary["designs"]["olccd"][
         "objective_kg"]
-    table = (tmp_path / "table1.md").read_text()
-    assert "OL CCD (paper)" in table and "2.81" in table
+    # Table 1: our OL CCD column's J* is the paper's 2.81 kg to the table's rounding
+    header, rows = markdown_table((tmp_path / "table1.md").read_text())
+    assert header[:4] == ["Design variable", "Units", "Lower", "Upper"]
+    assert len(header) == 4 + 3 + 2  # our three designs, then the paper's two columns
+    assert header.count("OL CCD") == 1 and header.count("OL CCD (paper)") == 1
+    assert header.count("rCCD certified") == 1
+    assert all(len(r) == len(header) for r in rows)
+    j_star = next(r for r in rows if r[0] == "J*")
+    assert j_star[header.index("OL CCD (paper)")] == "2.81"
+    ours = float(j_star[header.index("OL CCD")])
+    assert abs(ours - 2.81) <= 0.01, ours
+    assert abs(ours - summary["designs"]["olccd"]["objective_kg"]) <= 5e-5 + 1e-12  # 4 dp
     # every design gets the adversarial check; a certified design found carries its calibration
     assert set(on_disk["adversarial"]) == set(on_disk["robustness"])
     cert = on_disk["designs"]["rccd_certified"]

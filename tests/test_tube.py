@@ -3,14 +3,16 @@
 import itertools
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import assume, given, settings
 
-from ccd.control.rmpc import RMPCOptions, RobustMPC
+from ccd.control.rmpc import RMPCOptions, RMPCState, RobustMPC
+from ccd.control.tube import tube_terms
 from ccd.methods.evaluation import Evaluator
 from ccd.methods.rccd import RCCDOptions
 from ccd.model.plant import linearize
-from tests.test_rmpc import linear_problem
+from tests.strategies import linear_plants
+from tests.test_rccd import FEASIBLE
+from tests.test_rmpc import linear_problem, linear_problem_of
 
 
 def design_run(mpc, problem, x0, u0, p, steps):
@@ -35,18 +37,20 @@ def support(state, a):
     return a @ state.tube.center + np.sum(np.abs(a @ state.tube.G))
 
 
+# the directions in which the tube's and the reachable set's support functions are compared
+_ANGLES = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
+DIRECTIONS = np.column_stack([np.cos(_ANGLES), np.sin(_ANGLES)])
+
+
 @settings(max_examples=12, deadline=None)
-@given(st.integers(0, 10**6))
-def test_mission_tube_is_the_exact_reachable_set_of_a_linear_loop(seed):
-    pr = linear_problem(seed, 2, 1, 1, 0.02)
-    mpc = RobustMPC(pr, RMPCOptions(horizon=2, tube="mission"))
+@given(linear_plants(2, 1, 1))
+def test_mission_tube_is_the_exact_reachable_set_of_a_linear_loop(plant):
+    pr = linear_problem_of(*plant, 0.02)
+    mpc = RobustMPC(pr, RMPCOptions(horizon=2, tube="mission", compile=False))
     p = np.array([0.5])
     models, states, failed = design_run(mpc, pr, np.zeros(2), np.zeros(1), p, 4)
     steps = len(models)
-    if steps < 2:
-        return  # nothing to compare (the random system could not be held robustly)
-    rng = np.random.default_rng(seed)
-    dirs = rng.normal(size=(8, 2))
+    assume(steps >= 2)  # a plant the loop cannot hold two steps has no tube to compare
     for k in range(1, steps + 1):
         # all vertex sequences w_0 .. w_{k-1}: the deviation e_k of the deployed loop
         reach = []
@@ -57,7 +61,7 @@ def test_mission_tube_is_the_exact_reachable_set_of_a_linear_loop(seed):
                 e = (A + B @ K) @ e + E[:, 0] * seq[j]
             reach.append(e)
         reach = np.array(reach)
-        for a in dirs:
+        for a in DIRECTIONS:
             assert abs(support(states[k], a) - np.max(reach @ a)) < 1e-10 * (
                 1 + abs(np.max(reach @ a)))
 
@@ -112,9 +116,53 @@ def test_horizon_tube_keeps_no_generators(dual_tank):
 
 
 def test_certified_evaluation_is_stricter_than_the_paper(dual_tank):
-    """The same design: every step the certified loop accepts, the paper's loop accepts."""
-    z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
-    paper = Evaluator(dual_tank, RCCDOptions.of()).evaluate(z)
-    certified = Evaluator(dual_tank, RCCDOptions.of(tube="mission")).evaluate(z)
-    assert paper.feasible
-    assert certified.k_fail <= paper.k_fail
+    """Along the certified loop's design run of one design, at each step's linearisation and
+    gain: every row's tightened band under the mission tube lies inside its band under the
+    paper's horizon tube (W is centred, so the tube adds margins and no shift), strictly for
+    some row once the tube has generators, hence the paper's step is feasible wherever the
+    certified one is. The design (tests/test_rccd.py's FEASIBLE) is feasible for the paper's
+    loop, its schedule leaves the bounds under a vertex of W, and the certified loop rejects it.
+    """
+    pr = dual_tank
+    assert np.array_equal(pr.w_lb, -pr.w_ub)  # w_c = 0: the tube's centre stays at 0
+    paper_ev = Evaluator(pr, RCCDOptions.of())
+    cert_ev = Evaluator(pr, RCCDOptions.of(tube="mission"))
+    paper, cert = paper_ev.controller, cert_ev.controller
+    assert np.array_equal(paper.rows.lb, cert.rows.lb) and np.array_equal(paper.rows.ub,
+                                                                           cert.rows.ub)
+    p, x0, u0 = cert_ev.split(FEASIBLE)
+    x, u, state = x0.copy(), u0.copy(), cert.initial_state(x0, u0, p)
+    paper_qp = paper.qp.new_solver()
+    k_fail = pr.n_steps
+    for k in range(pr.n_steps):
+        preview = cert_ev._previews[k]
+        out, nxt = cert.step(k, x, u, preview, p, state)
+        # the paper's step at the same point, with the same decomposition (so the same gain)
+        ref, _ = paper.step(k, x, u, preview, p, RMPCState(state.decomposition, None, paper_qp))
+        assert np.array_equal(ref.K, out.K)
+        lin = linearize(cert.lin, x, u, preview[0], p)
+        _, z0, Zw, Ze, Zu = cert.row_maps(lin, out.K, preview, x, u, preview[0])
+        n_active = min(cert.N, pr.n_steps - k)
+        lo_h, hi_h = paper.qp.tightened_bounds(z0, Zw, n_active, paper.rows.lb, paper.rows.ub)
+        margin, shift = tube_terms(Ze, Zu, state.tube)
+        assert not np.any(shift)
+        lo_m, hi_m = cert.qp.tightened_bounds(z0, Zw, n_active, cert.rows.lb, cert.rows.ub,
+                                              margin, shift)
+        assert np.all(lo_m >= lo_h) and np.all(hi_m <= hi_h), k
+        if k:  # the tube has generators: some band is strictly narrower
+            assert np.any((lo_m > lo_h) | (hi_m < hi_h)), k
+        # same rows, narrower bands: the certified QP's feasible set lies in the paper's
+        assert ref.feasible or not out.feasible, (k, ref.reason)
+        if not out.feasible:
+            k_fail = k
+            break
+        x = cert_ev.F_step(x, out.u, cert_ev.D[k], p)[0].ravel()
+        u, state = out.u, nxt
+    # this design: the certified loop stops at a step that the paper's loop accepts
+    assert 0 < k_fail < pr.n_steps and ref.feasible, ref.reason
+    paper_run = paper_ev.evaluate(FEASIBLE)
+    deployed = Evaluator(pr, RCCDOptions.of(verify=True)).evaluate(FEASIBLE)
+    certified = cert_ev.evaluate(FEASIBLE)
+    assert paper_run.feasible
+    assert not deployed.feasible and "vertex of W" in deployed.reason
+    assert not certified.feasible and certified.k_fail == k_fail < pr.n_steps

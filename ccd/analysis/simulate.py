@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError
-from ccd.model.plant import one_step_map, path_function
+from ccd.control.scaling import signal_ranges
+from ccd.model.plant import one_step_map, path_bounds, path_function, path_labels
 from ccd.model.problem import Problem
 from ccd.result import Result
 
@@ -121,14 +122,23 @@ def constraint_report(problem: Problem, x: np.ndarray, u: np.ndarray, u0: np.nda
             viol = (np.abs(du[:, j]) - s.rate) / (2 * s.rate)
             rows.append((f"{s.name} rate", "rate", float(np.max(viol)),
                          tuple(int(k) for k in np.flatnonzero(viol > tol))))
-    if problem.n_path:
+    labels = path_labels(problem)
+    if labels:
         h = np.array(path_function(problem).map(problem.n_steps)(
             x[:-1].T, u.T, d.T, np.repeat(p.reshape(-1, 1), problem.n_steps, 1))).T
-        scale = float(np.sum(u_rng))
-        for j, name in enumerate(problem.path_names):
-            viol = -h[:, j] / scale
-            rows.append((name, "path", float(np.max(viol)),
-                         tuple(int(k) for k in np.flatnonzero(viol > tol))))
+        h_lb, h_ub = path_bounds(problem)
+        scale = np.concatenate([np.full(problem.n_path, float(np.sum(u_rng))),
+                                signal_ranges(h_lb[problem.n_path:], h_ub[problem.n_path:])])
+        for j, name in enumerate(labels):
+            for side, viol in (("lower", (h_lb[j] - h[:, j]) / scale[j]),
+                               ("upper", (h[:, j] - h_ub[j]) / scale[j])):
+                bound = h_lb[j] if side == "lower" else h_ub[j]
+                if not np.isfinite(bound):
+                    continue
+                label = name[5:] if j < problem.n_path else f"{name} {side}"
+                rows.append((label, "path" if j < problem.n_path else "algebraic",
+                             float(np.max(viol)),
+                             tuple(int(k) for k in np.flatnonzero(viol > tol))))
     return ConstraintReport(rows=tuple(rows), tol=tol)
 
 

@@ -1,4 +1,4 @@
-"""The exact robust QP of one step: tightened rows and qpOASES in one compiled call.
+"""The exact robust QP of one step: the tightened rows in one compiled call, then qpOASES.
 
 For a box W = {w_c +- r} "z <= z_max for all W" is exactly Z_c C <= z_max - z_0 - Z_w w_c -
 |Z_w| r (the max of a linear function over a box is at a vertex, row by row), and likewise for
@@ -7,8 +7,10 @@ problem is one strictly convex QP, feasible or not (h_k of Alg. 1). YALMIP calls
 "explicit maximisation" for box uncertainty.
 
 Converting numpy arguments at a CasADi call costs tens of microseconds whatever their size, so
-the rows, their tightening, the QP and its check are one CasADi function with one flat input
-and one flat output, called through zero-copy buffers (``ccd.model.plant.FlatCall``).
+the rows and their tightening are one compiled CasADi function with one flat input and one
+flat output, called through zero-copy buffers (``ccd.model.plant.FlatCall``), and the QP is
+a qpOASES instance called through its own buffers (:class:`QPSolver`, one per mission: its
+hot start is controller state).
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ class RobustQP:
     w_c, w_r : ndarray (n_d,)
         Centre and half-width of W.
     with_qp : bool
-        Build qpOASES into the compiled step (False: rows and gaps only, for another solver).
+        Whether :meth:`new_solver` makes qpOASES instances (False: rows only, for another
+        solver).
     compile : bool
         Compile the row construction to C (``ccd.compile``).
     """

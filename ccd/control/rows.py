@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ccd.control.scaling import signal_ranges
+from ccd.model.plant import path_bounds, path_labels
 from ccd.model.problem import Problem
 
 __all__ = ["RowLayout", "row_layout", "symbolic_parameters", "symbolic_rows", "step_parameters",
@@ -67,7 +69,12 @@ def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.
     x_lb, x_ub = problem.lb("states") + b_lo, problem.ub("states") - b_hi
     u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
     du = problem.du_max
-    path_scale = max(float(np.sum(u_range)), 1e-12)
+    h_lb, h_ub = path_bounds(problem)
+    # path rows scaled by the sum of the input ranges (they are mostly flows); the algebraic
+    # states by their own ranges
+    h_scale = np.concatenate([np.full(problem.n_path, max(float(np.sum(u_range)), 1e-12)),
+                              signal_ranges(problem.lb("algebraic"), problem.ub("algebraic"))])
+    h_labels = path_labels(problem)
     cols: dict[str, list] = {k: [] for k in ("kind", "signal", "step", "lb", "ub", "scale")}
     labels: list[str] = []
 
@@ -84,8 +91,8 @@ def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.
         for j, s in enumerate(problem.inputs):
             add(2, j, i, -du[j], du[j], 2 * du[j] if np.isfinite(du[j]) else 1.0,
                 f"rate {s.name}[i={i}]")
-        for j, name in enumerate(problem.path_names):
-            add(3, j, i, 0.0, np.inf, path_scale, f"path {name}[i={i}]")
+        for j, label in enumerate(h_labels):
+            add(3, j, i, h_lb[j], h_ub[j], h_scale[j], f"{label}[i={i}]")
     return RowLayout(kind=np.array(cols["kind"], int), signal=np.array(cols["signal"], int),
                      step=np.array(cols["step"], int), lb=np.array(cols["lb"], float),
                      ub=np.array(cols["ub"], float), scale=np.array(cols["scale"], float),
@@ -98,7 +105,8 @@ def symbolic_parameters(problem: Problem, horizon: int, make=None) -> dict[str, 
     ``make(name, rows, cols)`` creates each symbol (default ``ca.MX.sym``; the NLP reference
     passes Opti parameters).
     """
-    n, m, nd, nh = problem.n_x, problem.n_u, problem.n_d, max(problem.n_path, 1)
+    n, m, nd = problem.n_x, problem.n_u, problem.n_d
+    nh = max(problem.n_path + problem.n_z, 1)
     shapes = {"A": (n, n), "B": (n, m), "E": (n, nd), "g": (n, 1), "K": (m, n),
               "dd": (nd, horizon), "x_e": (n, 1), "u_e": (m, 1), "u_prev": (m, 1),
               "h": (nh, 1), "Hx": (nh, n), "Hu": (nh, m), "Hd": (nh, nd)}
@@ -108,7 +116,7 @@ def symbolic_parameters(problem: Problem, horizon: int, make=None) -> dict[str, 
 
 def step_parameters(problem: Problem, lin, K, preview, x_e, u_e, d_e) -> dict:
     """Numeric values of the step's parameters, keyed like :func:`symbolic_parameters`."""
-    if problem.n_path:
+    if problem.n_path + problem.n_z:
         path = {"h": lin.h, "Hx": lin.Hx, "Hu": lin.Hu, "Hd": lin.Hd}
     else:  # one unused placeholder row (symbols cannot have zero rows here)
         path = {"h": np.zeros(1), "Hx": np.zeros((1, problem.n_x)),
@@ -133,7 +141,7 @@ def symbolic_rows(problem: Problem, rows: RowLayout, horizon: int, C, W, e, e_u,
         rates.append(u - u_last)
         u_last = u
         dist = par["dd"][:, i] + W[:, i]
-        if problem.n_path:
+        if problem.n_path + problem.n_z:
             paths.append(par["h"] + ca.mtimes(par["Hx"], dx) + ca.mtimes(par["Hu"], du)
                          + ca.mtimes(par["Hd"], dist))
         dx = (ca.mtimes(par["A"], dx) + ca.mtimes(par["B"], du) + ca.mtimes(par["E"], dist)

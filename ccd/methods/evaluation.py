@@ -20,10 +20,13 @@ from ccd.control.policy import AffineSchedule
 from ccd.control.protocol import CONTROLLERS
 from ccd.control.rmpc import resolve_compile
 from ccd.control.scaling import signal_ranges
+from ccd.model.cost import Costs
 from ccd.model.plant import Packed, SampledPlant
 from ccd.model.problem import Problem
 
-__all__ = ["Evaluation", "Evaluator", "decision_bounds", "previews"]
+__all__ = ["Evaluation", "Evaluator", "decision_bounds", "previews", "ALG_TOL"]
+
+ALG_TOL = 1e-9  # largest residual of the algebraic equations accepted at a sample (their units)
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,9 @@ class Evaluator:
         self._previews = previews(self.D, getattr(options.controller, "horizon", 1))
         self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
         self.x_range = signal_ranges(self.x_lb, self.x_ub)
+        self.costs = Costs(problem)
+        self._Z = (Packed(self.plant.Z, compile=self.F_step.compiled) if problem.n_z
+                   else None)
         self._vertices = None
         if options.verify:
             corners = np.array(list(itertools.product(*zip(problem.w_lb, problem.w_ub,
@@ -106,7 +112,11 @@ class Evaluator:
         return z[:pr.n_p], z[pr.n_p:pr.n_p + pr.n_x], z[pr.n_p + pr.n_x:]
 
     def evaluate(self, z: np.ndarray, record: bool = False) -> Evaluation:
-        """Run the mission; with ``record`` also return trajectory and schedule."""
+        """Run the mission; with ``record`` also return trajectory and schedule.
+
+        The objective is J_design(p, x0) plus the trajectory terms along the run (of the part
+        completed when the run stops early); the terminal rows are checked at its end.
+        """
         pr, ctrl = self.problem, self.controller
         p, x0, u0 = self.split(z)
         obj = float(pr.objective(ca.DM(p), ca.DM(x0)))
@@ -114,37 +124,75 @@ class Evaluator:
         n = pr.n_steps
         x, u_prev = x0.copy(), u0.copy()
         state = ctrl.initial_state(x0, u0, p)
-        verify = self._vertices is not None and not record
-        keep = record or verify
-        if keep:
-            X = np.empty((n + 1, pr.n_x))
-            X[0] = x0
-            U, c, u_e = (np.empty((n, pr.n_u)) for _ in range(3))
-            K = np.empty((n, pr.n_u, pr.n_x))
-            x_e = np.empty((n, pr.n_x))
+        X = np.empty((n + 1, pr.n_x))
+        X[0] = x0
+        U, c, u_e = (np.empty((n, pr.n_u)) for _ in range(3))
+        K = np.empty((n, pr.n_u, pr.n_x))
+        x_e = np.empty((n, pr.n_x))
+
+        def stop(k, violation, reason):
+            extra = self._trajectory(X[:k + 1], U[:k], p, partial=True)
+            return Evaluation(obj + extra, dobj + extra, violation, k, f"step {k}: {reason}")
         for k in range(n):
             out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
             if not out.feasible:
-                return Evaluation(obj, dobj, (n - k) / n, k, f"step {k}: {out.reason}")
+                return stop(k, (n - k) / n, out.reason)
             x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
             over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
             excess = np.max(over / self.x_range)
             if not np.all(np.isfinite(x_next)) or excess > 1e-9:
                 worst = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
                 excess = excess if np.isfinite(excess) else 1.0
-                return Evaluation(obj, dobj, (n - k) / n + float(excess), k,
-                                  f"step {k}: nonlinear x_{k + 1} leaves the bounds of "
-                                  f"{pr.states[worst].name} by {excess:.3g} of its range")
-            if keep:
-                X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
-                                                              out.x_e, out.u_e)
+                return stop(k, (n - k) / n + float(excess),
+                            f"nonlinear x_{k + 1} leaves the bounds of {pr.states[worst].name} "
+                            f"by {excess:.3g} of its range")
+            if self._Z is not None:  # the algebraic equations solved at the sample
+                residual = float(self._Z(x_next, out.u, self.D[k], p)[1][0, 0])
+                if not residual <= ALG_TOL:
+                    return stop(k, (n - k) / n, f"the algebraic equations are not solved at "
+                                f"x_{k + 1} (residual {residual:.3g})")
+            X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
+                                                          out.x_e, out.u_e)
             x, u_prev = x_next, out.u
-        if not keep:
-            return Evaluation(obj, dobj, 0.0, n, "")
+        extra = self._trajectory(X, U, p)
+        obj, dobj = obj + extra, dobj + extra
+        end = self._terminal_violation(X, U, p)
+        if end is not None:
+            return Evaluation(obj, dobj, end[0], n, end[1])
         schedule = AffineSchedule(c=c, K=K, x_e=x_e, u_e=u_e)
-        if verify:
+        if self._vertices is not None and not record:
             return self._verify(p, x0, schedule, obj, dobj)
+        if not record:
+            return Evaluation(obj, dobj, 0.0, n, "")
         return Evaluation(obj, dobj, 0.0, n, "", X, U, schedule)
+
+    def _trajectory(self, X, U, p, partial: bool = False) -> float:
+        """Trajectory terms of J along the run (the stage cost only of a partial run)."""
+        if self.costs.trajectory_free:
+            return 0.0
+        k = U.shape[0]
+        D = self.D[:k]
+        Zs = self.costs.samples_z(X, U, D, p) if k else np.zeros((1, self.problem.n_z))
+        if partial:
+            return float(sum(float(self.costs.L(X[j], Zs[j], U[j], D[j], p))
+                             for j in range(k))) * self.problem.dt
+        return self.costs.trajectory(X, Zs, U, D, p)
+
+    def _terminal_violation(self, X, U, p):
+        """(graded violation, reason) when a terminal row is outside its bounds, else None."""
+        pr = self.problem
+        if not pr.n_terminal:
+            return None
+        Zs = self.costs.samples_z(X, U, self.D, p)
+        psi = self.costs.terminal_rows(X, Zs, p)
+        lb, ub = pr.lb("terminal_rows"), pr.ub("terminal_rows")
+        over = np.maximum(lb - psi, psi - ub) / signal_ranges(lb, ub)
+        worst = int(np.argmax(over))
+        if over[worst] > 1e-9 or not np.all(np.isfinite(psi)):
+            v = float(over[worst]) if np.isfinite(over[worst]) else 1.0
+            return v, (f"end: terminal {pr.terminal_rows[worst].name} = {psi[worst]:.6g} "
+                       f"outside [{lb[worst]:g}, {ub[worst]:g}] by {v:.3g} of its range")
+        return None
 
     def _verify(self, p, x0, schedule, obj, dobj) -> Evaluation:
         """Deploy the schedule on the nonlinear plant under the vertices of W."""

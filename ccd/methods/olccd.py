@@ -144,6 +144,10 @@ def _clip_to_bounds(problem: Problem, F, profile: np.ndarray, sol,
     try:
         x = rollout(F, x0, u, profile, p)
         resim = "x re-simulated from x0"
+        if problem.has_trajectory_cost:
+            from ccd.model.cost import Costs
+            costs = Costs(problem)
+            objective += costs.trajectory(x, costs.samples_z(x, u, profile, p), u, profile, p)
     except RuntimeError as exc:  # e.g. cvodes giving up on a diverging design
         x = np.full((problem.n_steps + 1, problem.n_x), np.nan)
         x[0] = x0

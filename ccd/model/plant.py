@@ -21,13 +21,16 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from ccd.model.problem import Problem, _as_vector
+from ccd.errors import ProblemDefinitionError
+from ccd.model.problem import Problem
 from ccd.options import Options, option
 
 __all__ = ["Discretisation", "Integrator", "SampledPlant", "one_step_map", "linearization",
-           "linearize", "path_function", "Linearization", "Packed", "rollout"]
+           "linearize", "path_function", "path_bounds", "path_labels", "algebraic_function",
+           "Linearization", "Packed", "rollout"]
 
-INTEGRATORS = ("rk4", "cvodes")
+INTEGRATORS = ("rk4", "cvodes", "idas", "collocation")
+ODE_ONLY = ("cvodes",)
 
 
 @dataclass(frozen=True)
@@ -36,16 +39,30 @@ class Discretisation(Options):
 
     Parameters
     ----------
-    method : {"rk4", "cvodes"}
-        Fixed-step RK4 (default) or CasADi's SUNDIALS CVODES.
+    method : {"rk4", "cvodes", "idas", "collocation"}
+        ``"rk4"``: fixed-step RK4 (default; for a DAE, z is solved at every stage);
+        ``"cvodes"``: SUNDIALS CVODES (ODE only); ``"idas"``: SUNDIALS IDAS (DAE or ODE);
+        ``"collocation"``: Radau IIA collocation (fixed step, implicit; DAE or ODE).
     substeps : int
         RK4 steps per sample (default 20: see the module docstring).
+    elements : int
+        Collocation: finite elements per sample (each of degree ``degree``).
+    degree : int
+        Collocation: Radau points per element (order 2 degree - 1).
+    newton_iterations : int
+        Newton iterations of the algebraic equations (RK4 on a DAE: per stage, started from
+        the last stage's z) and of the collocation equations (per element, started from the
+        element's start). Unrolled in the map, which stays SX and C-code-generatable; the
+        residual left is checked at every sample (``SampledPlant.Z``).
     rtol, atol : float
-        CVODES tolerances (relative, absolute).
+        CVODES/IDAS tolerances (relative, absolute).
     """
 
-    method: Literal["rk4", "cvodes"] = "rk4"
+    method: Literal["rk4", "cvodes", "idas", "collocation"] = "rk4"
     substeps: int = option(20, lo=1)
+    elements: int = option(4, lo=1)
+    degree: int = option(3, lo=1, hi=9)
+    newton_iterations: int = option(4, lo=1)
     rtol: float = option(1e-10, lo=0.0, lo_open=True)
     atol: float = option(1e-10, lo=0.0, lo_open=True)
 
@@ -53,47 +70,154 @@ class Discretisation(Options):
 Integrator = Discretisation  # the name of earlier versions
 
 
-def _symbols(problem: Problem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-    return (ca.SX.sym("x", problem.n_x), ca.SX.sym("u", problem.n_u),
-            ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p))
+def _symbols(problem: Problem, sym=ca.SX):
+    return (sym.sym("x", problem.n_x), sym.sym("u", problem.n_u),
+            sym.sym("d", problem.n_d), sym.sym("p", problem.n_p))
+
+
+def _newton(problem: Problem, x, z, u, d, p, iterations: int):
+    """z after Newton iterations on g(x, z, u, d, p) = 0 (unrolled; SX in, SX out)."""
+    zs = ca.SX.sym("z", problem.n_z)
+    xs, us, ds, ps = _symbols(problem)
+    g = problem.g(xs, zs, us, ds, ps)
+    step = ca.Function("newton_step", [xs, zs, us, ds, ps],
+                       [zs - ca.solve(ca.jacobian(g, zs), g)])
+    for _ in range(iterations):
+        z = step(x, z, u, d, p)
+    return z
+
+
+def algebraic_function(problem: Problem, iterations: int = 8) -> ca.Function:
+    """Build Z(x, u, d, p) -> (z, largest |residual|): z solved at a sample from the guesses.
+
+    For an ODE, z is empty and the residual 0.
+    """
+    x, u, d, p = _symbols(problem)
+    if not problem.n_z:
+        return ca.Function("Z", [x, u, d, p], [ca.SX(0, 1), ca.SX(0)],
+                           ["x", "u", "d", "p"], ["z", "residual"])
+    z = _newton(problem, x, ca.DM(problem.z_guess), u, d, p, iterations)
+    res = ca.mmax(ca.fabs(problem.g(x, z, u, d, p)))
+    return ca.Function("Z", [x, u, d, p], [z, res], ["x", "u", "d", "p"], ["z", "residual"])
+
+
+def _radau(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Radau IIA points tau_1..tau_d in (0, 1] and the derivative matrix of the Lagrange
+    polynomials through (0, tau_1, ..., tau_d) at tau_1..tau_d (rows: points)."""
+    tau = np.append(0.0, np.array(ca.collocation_points(degree, "radau")))
+    D = np.zeros((degree, degree + 1))
+    for r in range(degree + 1):
+        coeffs = np.poly1d([1.0])
+        for s in range(degree + 1):
+            if s != r:
+                coeffs *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
+        D[:, r] = np.polyder(coeffs)(tau[1:])
+    return tau[1:], D
 
 
 def one_step_map(problem: Problem, integrator: Discretisation | str = "rk4") -> ca.Function:
     """Build F(x, u, d, p) -> x_next over one sample with zero-order hold on u and d.
 
+    For a DAE the algebraic states are solved inside the map (consistently with x at every
+    stage or collocation point), so F has the same signature for ODEs and DAEs.
+
     Parameters
     ----------
     problem : Problem
         Supplies the dynamics and the sample time.
-    integrator : Integrator or {"rk4", "cvodes"}
-        Integration method.
+    integrator : Discretisation or str
+        Integration method and its settings.
 
     Returns
     -------
     casadi.Function
         Inputs ``x, u, d, p``; output ``x_next``. Build it once and call it many times.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        For an ODE-only method on a DAE.
     """
     integ = Discretisation(integrator) if isinstance(integrator, str) else integrator
+    if problem.n_z and integ.method in ODE_ONLY:
+        raise ProblemDefinitionError(
+            f"discretisation.method = {integ.method!r} integrates ODEs only; problem "
+            f"{problem.name!r} has algebraic states: use 'rk4', 'idas' or 'collocation'.")
     x, u, d, p = _symbols(problem)
-    f = ca.Function("f", [x, u, d, p], [_as_vector(problem.dynamics(x, u, d, p))])
     tau = problem.dt
+    names = (["x", "u", "d", "p"], ["x_next"])
     if integ.method == "rk4":
+        z0 = ca.DM(problem.z_guess)
+        xs, zs = ca.SX.sym("x", problem.n_x), ca.SX.sym("z", problem.n_z)
+        us, ds, ps = ca.SX.sym("u", problem.n_u), ca.SX.sym("d", problem.n_d), \
+            ca.SX.sym("p", problem.n_p)
+        f = ca.Function("f", [xs, zs, us, ds, ps], [problem.f(xs, zs, us, ds, ps)])
         h = tau / integ.substeps
+        # z at the sample's start from the guesses (the algebraic function's iterations),
+        # then every stage from the last one's
         xk = x
+        zk = _newton(problem, x, z0, u, d, p, 2 * integ.newton_iterations) \
+            if problem.n_z else z0
+
+        def rate(xa):
+            nonlocal zk
+            if problem.n_z:  # z at this stage, from the last stage's
+                zk = _newton(problem, xa, zk, u, d, p, integ.newton_iterations)
+            return f(xa, zk, u, d, p)
         for _ in range(integ.substeps):
-            k1 = f(xk, u, d, p)
-            k2 = f(xk + h / 2 * k1, u, d, p)
-            k3 = f(xk + h / 2 * k2, u, d, p)
-            k4 = f(xk + h * k3, u, d, p)
+            k1 = rate(xk)
+            k2 = rate(xk + h / 2 * k1)
+            k3 = rate(xk + h / 2 * k2)
+            k4 = rate(xk + h * k3)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ca.Function("F", [x, u, d, p], [xk], ["x", "u", "d", "p"], ["x_next"])
-    # cvodes: a DAE with parameters (u, d, p) frozen over the sample.
+        return ca.Function("F", [x, u, d, p], [xk], *names)
+    if integ.method == "collocation":
+        return ca.Function("F", [x, u, d, p], [_collocation(problem, integ, x, u, d, p)],
+                           *names)
+    # SUNDIALS: the parameters (u, d, p) frozen over the sample
     q = ca.vertcat(u, d, p)
-    dae = {"x": x, "p": q, "ode": f(x, u, d, p)}
+    zs = ca.SX.sym("z", problem.n_z)
+    dae = {"x": x, "p": q, "ode": problem.f(x, zs, u, d, p)}
+    if problem.n_z:
+        dae.update(z=zs, alg=problem.g(x, zs, u, d, p))
     opts = {"abstol": integ.atol, "reltol": integ.rtol, "max_num_steps": 100000}
-    sim = ca.integrator("F_cvodes", "cvodes", dae, 0.0, tau, opts)
-    out = sim(x0=x, p=q)["xf"]
-    return ca.Function("F", [x, u, d, p], [out], ["x", "u", "d", "p"], ["x_next"])
+    sim = ca.integrator(f"F_{integ.method}", integ.method, dae, 0.0, tau, opts)
+    xm, um, dm, pm = _symbols(problem, ca.MX)
+    out = sim(x0=xm, z0=ca.DM(problem.z_guess), p=ca.vertcat(um, dm, pm))["xf"]
+    return ca.Function("F", [xm, um, dm, pm], [out], *names)
+
+
+def _collocation(problem: Problem, integ: Discretisation, x, u, d, p):
+    """Radau IIA collocation over the sample: x at its end (SX, Newton unrolled)."""
+    n_x, n_z, deg = problem.n_x, problem.n_z, integ.degree
+    _, D = _radau(deg)
+    h = problem.dt / integ.elements
+    # one element's equations in V = [X_1..X_d, Z_1..Z_d] given its start x_s
+    xs = ca.SX.sym("xs", n_x)
+    V = ca.SX.sym("V", deg * (n_x + n_z))
+    X = [V[j * n_x:(j + 1) * n_x] for j in range(deg)]
+    Z = [V[deg * n_x + j * n_z: deg * n_x + (j + 1) * n_z] for j in range(deg)]
+    us, ds, ps = ca.SX.sym("u", problem.n_u), ca.SX.sym("d", problem.n_d), \
+        ca.SX.sym("p", problem.n_p)
+    eqs = []
+    for j in range(deg):
+        slope = D[j, 0] * xs + sum(D[j, r + 1] * X[r] for r in range(deg))
+        eqs.append(slope - h * problem.f(X[j], Z[j], us, ds, ps))
+        if n_z:
+            eqs.append(problem.g(X[j], Z[j], us, ds, ps))
+    G = ca.vertcat(*eqs)
+    newton = ca.Function("colloc_newton", [V, xs, us, ds, ps],
+                         [V - ca.solve(ca.jacobian(G, V), G)])
+    xk = x
+    zk = ca.DM(problem.z_guess)
+    for _ in range(integ.elements):
+        Vk = ca.vertcat(*([xk] * deg), *([zk] * deg))
+        for _ in range(integ.newton_iterations):
+            Vk = newton(Vk, xk, u, d, p)
+        xk = Vk[(deg - 1) * n_x: deg * n_x]  # Radau: the last point is the element's end
+        if n_z:
+            zk = Vk[deg * n_x + (deg - 1) * n_z:]
+    return xk
 
 
 @dataclass(frozen=True)
@@ -115,14 +239,32 @@ class Linearization:
     Hd: np.ndarray
 
 
-def path_function(problem: Problem) -> ca.Function:
-    """Build h(x, u, d, p) -> path constraint column (empty when the problem has none)."""
+def path_function(problem: Problem, iterations: int = 8) -> ca.Function:
+    """Build h(x, u, d, p) -> the path rows at a sample (empty when the problem has none).
+
+    The rows are the problem's path rows (required >= 0) followed by its algebraic states
+    (required inside their bounds; z solved from x, u, d, p): :func:`path_bounds` gives
+    every row's bounds and :func:`path_labels` their names.
+    """
     x, u, d, p = _symbols(problem)
-    if problem.path is None:
-        h = ca.SX(0, 1)
-    else:
-        h = _as_vector(problem.path(x, u, d, p))
+    z = algebraic_function(problem, iterations)(x, u, d, p)[0] if problem.n_z else ca.SX(0, 1)
+    rows = [problem.h(x, z, u, d, p)] if problem.path is not None else []
+    if problem.n_z:
+        rows.append(z)
+    h = ca.vertcat(*rows) if rows else ca.SX(0, 1)
     return ca.Function("h", [x, u, d, p], [h], ["x", "u", "d", "p"], ["h"])
+
+
+def path_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the rows of :func:`path_function`: [0, inf) for path rows, z's for z."""
+    lb = np.concatenate([np.zeros(problem.n_path), problem.lb("algebraic")])
+    ub = np.concatenate([np.full(problem.n_path, np.inf), problem.ub("algebraic")])
+    return lb, ub
+
+
+def path_labels(problem: Problem) -> tuple[str, ...]:
+    """Names of the rows of :func:`path_function` ("path NAME", then the algebraic states)."""
+    return tuple(f"path {n}" for n in problem.path_names) + problem.names("algebraic")
 
 
 def linearization(problem: Problem, F: ca.Function) -> ca.Function:
@@ -140,7 +282,7 @@ def linearization(problem: Problem, F: ca.Function) -> ca.Function:
     casadi.Function
         ``(x, u, d, p) -> (g, A, B, E, h, Hx, Hu, Hd)``, see :class:`Linearization`.
     """
-    x, u, d, p = _symbols(problem)
+    x, u, d, p = _symbols(problem, ca.SX if F.is_a("SXFunction") else ca.MX)
     xn = F(x, u, d, p)
     hf = path_function(problem)
     h = hf(x, u, d, p)
@@ -249,6 +391,7 @@ class Packed:
         outs = [outs] if not isinstance(outs, list | tuple) else outs
         flat = ca.vertcat(*(ca.vec(ca.densify(o)) for o in outs))
         self.fn = ca.Function(f"{fn.name()}_packed", [z], [flat])
+        self.compiled = compile
         if compile:
             from ccd.compile import compiled
             self.fn = compiled(self.fn)
@@ -282,9 +425,12 @@ class SampledPlant:
     F : casadi.Function
         One-step map ``(x, u, d, p) -> x_next`` (:func:`one_step_map`).
     path : casadi.Function
-        Path rows ``(x, u, d, p) -> h`` (:func:`path_function`).
+        Path rows ``(x, u, d, p) -> h`` (:func:`path_function`; algebraic states included).
     lin : casadi.Function
         Local model ``(x, u, d, p) -> (g, A, B, E, h, Hx, Hu, Hd)`` (:func:`linearization`).
+    Z : casadi.Function
+        ``(x, u, d, p) -> (z, residual)``: the algebraic states at a sample
+        (:func:`algebraic_function`).
     """
 
     def __init__(self, problem: Problem, discretisation: Discretisation | str = "rk4") -> None:
@@ -294,3 +440,4 @@ class SampledPlant:
         self.F = one_step_map(problem, self.discretisation)
         self.path = path_function(problem)
         self.lin = linearization(problem, self.F)
+        self.Z = algebraic_function(problem)

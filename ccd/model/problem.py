@@ -1,9 +1,17 @@
-"""Problem description: named, unit-carrying signals, bounds, profiles and a pure plant.
+"""Problem description: named signals, bounds, profiles, a pure plant and the objective.
 
 A :class:`Problem` says *what* is to be co-designed; it builds no solver object. Symbols
-(used only in math code elsewhere): x states, u inputs, d disturbances, p design parameters,
-w the additive disturbance uncertainty with w_lb <= w <= w_ub (Nash, Pangborn, Jain, Eq. 5),
-tau the sample time ``dt`` and n_t the number of steps ``n_steps``.
+(used only in math code elsewhere): x states, z algebraic states, u inputs, d disturbances,
+p design parameters, w the additive disturbance uncertainty with w_lb <= w <= w_ub (Nash,
+Pangborn, Jain, Eq. 5), tau the sample time ``dt`` and n_t the number of steps ``n_steps``.
+
+A plant is an ODE, dx/dt = f(x, u, d, p), or a semi-explicit index-1 DAE,
+dx/dt = f(x, z, u, d, p) with 0 = g(x, z, u, d, p) and dg/dz nonsingular. The objective is
+
+    J = J_design(p, x_0) + sum_k L(x_k, z_k, u_k, d_k, p) tau + Phi(x_N, z_N, p),
+
+each trajectory term optional, with terminal rows psi(x_N, z_N, p) inside their bounds. For an
+ODE every function simply omits z.
 """
 
 from __future__ import annotations
@@ -19,96 +27,18 @@ import casadi as ca
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError, unknown_name
+from ccd.model.signal import Signal, frozen_array
 
 __all__ = ["Signal", "Problem"]
 
-
-@dataclass(frozen=True)
-class Signal:
-    """A named scalar signal with a unit and bounds.
-
-    Parameters
-    ----------
-    name : str
-        Identifier (a Python-like name, used as HDF5 string and in tables).
-    unit : str
-        Unit as printed (``"kg"``, ``"kJ/K"``, ``"C"``).
-    lb, ub : float
-        Bounds. For states: path bounds at every step; for inputs: actuator bounds; for
-        design parameters: design bounds; for disturbances: physical range (may be infinite).
-    init_lb, init_ub : float, optional
-        States only: bounds on the initial value when it is a decision variable
-        (defaults to ``lb``/``ub``).
-    rate : float, optional
-        Inputs only: largest allowed change per sample, ``|u_k - u_{k-1}| <= rate``
-        (defaults to infinite).
-    description : str
-        One line for tables and docs.
-    """
-
-    name: str
-    unit: str
-    lb: float = -math.inf
-    ub: float = math.inf
-    init_lb: float | None = None
-    init_ub: float | None = None
-    rate: float = math.inf
-    description: str = ""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.isidentifier():
-            raise ProblemDefinitionError(
-                f"Signal name {self.name!r} is not an identifier; expected letters, digits, '_'."
-            )
-        for attr in ("lb", "ub", "init_lb", "init_ub", "rate"):
-            value = getattr(self, attr)
-            if value is None:
-                continue
-            if not isinstance(value, int | float | np.floating | np.integer) or math.isnan(value):
-                raise ProblemDefinitionError(
-                    f"Signal {self.name!r}: {attr} = {value!r}; expected a real number, not NaN."
-                )
-            object.__setattr__(self, attr, float(value))
-        if self.lb > self.ub:
-            raise ProblemDefinitionError(
-                f"Signal {self.name!r}: lb = {self.lb} > ub = {self.ub}; expected lb <= ub."
-            )
-        init_lb = self.lb if self.init_lb is None else self.init_lb
-        init_ub = self.ub if self.init_ub is None else self.init_ub
-        if init_lb > init_ub:
-            raise ProblemDefinitionError(
-                f"Signal {self.name!r}: init_lb = {init_lb} > init_ub = {init_ub}; "
-                "expected init_lb <= init_ub."
-            )
-        object.__setattr__(self, "init_lb", float(init_lb))
-        object.__setattr__(self, "init_ub", float(init_ub))
-        if self.rate <= 0:
-            raise ProblemDefinitionError(
-                f"Signal {self.name!r}: rate = {self.rate}; expected a positive rate limit."
-            )
-
-
-def _frozen_array(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(f"{name} = {value!r} is not numeric; {exc}") from exc
-    if arr.shape != shape:
-        raise ProblemDefinitionError(f"{name} has shape {arr.shape}; expected {shape}.")
-    bad = np.argwhere(~np.isfinite(arr))
-    if bad.size:
-        idx = tuple(int(i) for i in bad[0])
-        raise ProblemDefinitionError(
-            f"{name} holds a non-finite value {arr[idx]} at index {idx}; expected finite numbers."
-        )
-    arr.setflags(write=False)
-    return arr
+_frozen_array = frozen_array  # the name of earlier versions
+GROUPS = ("states", "algebraic", "inputs", "disturbances", "params", "terminal_rows")
 
 
 def _as_vector(expr: Any) -> Any:
     """Turn what a user function returned (list, tuple, DM, SX, MX, array) into a column."""
     if isinstance(expr, list | tuple):
-        return ca.vertcat(*expr)
+        return ca.vertcat(*expr) if expr else ca.DM(0, 1)
     return expr
 
 
@@ -123,11 +53,11 @@ class Problem:
     states, inputs, disturbances, params : tuple of Signal
         The plant's signals in the order the functions below use them.
     dynamics : callable
-        ``f(x, u, d, p) -> dx/dt``, pure, accepting numbers and CasADi SX/MX alike, returning
-        a list or column of length ``n_x``. Inputs and disturbances are held constant over a
-        sample (zero-order hold).
+        ODE: ``f(x, u, d, p) -> dx/dt``; DAE (``algebraic`` given): ``f(x, z, u, d, p)``.
+        Pure, accepting numbers and CasADi SX/MX alike, returning a list or column of length
+        ``n_x``. Inputs and disturbances are held constant over a sample (zero-order hold).
     objective : callable
-        ``J(p, x0) -> scalar`` minimised by every method.
+        ``J_design(p, x0) -> scalar``: the design's cost (hardware, initial fill).
     dt : float
         Sample time tau_s (s).
     n_steps : int
@@ -137,9 +67,23 @@ class Problem:
     w_lb, w_ub : array (n_d,)
         Uncertainty box W: the true disturbance is ``d_k + w_k`` with ``w_lb <= w_k <= w_ub``.
     path : callable, optional
-        ``g(x, u, d, p) -> column`` of path constraints required ``>= 0`` at every sample.
+        ``h(x, u, d, p)`` (DAE: ``h(x, z, u, d, p)``) -> column of path rows required ``>= 0``
+        at every sample.
     path_names : tuple of str
-        Names of the path constraint rows (for reports).
+        Names of the path rows (for reports).
+    algebraic : tuple of Signal
+        Algebraic states z of a DAE (bounds at every sample; ``guess`` seeds their solution).
+    alg : callable, optional
+        ``g(x, z, u, d, p) -> column`` of ``n_z`` residuals, 0 on the DAE's solutions.
+    stage_cost : callable, optional
+        ``L(x, u, d, p)`` (DAE: ``L(x, z, u, d, p)``): the Lagrange term, summed times tau.
+    terminal_cost : callable, optional
+        ``Phi(x_N, p)`` (DAE: ``Phi(x_N, z_N, p)``): the Mayer term.
+    terminal : callable, optional
+        ``psi(x_N, p)`` (DAE: ``psi(x_N, z_N, p)``) -> column of terminal rows, each inside the
+        bounds of its Signal in ``terminal_rows``.
+    terminal_rows : tuple of Signal
+        Name, unit and bounds of each terminal row.
     constants : mapping
         Named physical constants (stored in result files), e.g. ``{"c_p": 4.18}``.
     profiles : mapping
@@ -164,8 +108,8 @@ class Problem:
     Raises
     ------
     ProblemDefinitionError
-        On any shape, finiteness, ordering or compatibility error; the message names the
-        field and the value received.
+        On any shape, finiteness, ordering or compatibility error, or a singular algebraic
+        block dg/dz at the check point; the message names the field and the value received.
     """
 
     name: str
@@ -189,18 +133,23 @@ class Problem:
     tie_break_weight: float = 1e-4
     build_options: Mapping[str, Any] = field(default_factory=dict)
     source: str = ""
+    algebraic: tuple[Signal, ...] = ()
+    alg: Callable[..., Any] | None = None
+    stage_cost: Callable[..., Any] | None = None
+    terminal_cost: Callable[..., Any] | None = None
+    terminal: Callable[..., Any] | None = None
+    terminal_rows: tuple[Signal, ...] = ()
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
-        for group in ("states", "inputs", "disturbances", "params"):
+        for group in GROUPS:
             sigs = tuple(getattr(self, group))
             if not all(isinstance(s, Signal) for s in sigs):
                 raise ProblemDefinitionError(f"{group} must be a tuple of Signal; got {sigs!r}.")
             object.__setattr__(self, group, sigs)
         if not self.states or not self.inputs:
             raise ProblemDefinitionError("a problem needs at least one state and one input.")
-        names = [s.name for g in (self.states, self.inputs, self.disturbances, self.params)
-                 for s in g]
+        names = [s.name for g in GROUPS[:5] for s in getattr(self, g)]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ProblemDefinitionError(f"signal names {dup} are used twice; expected unique.")
@@ -214,8 +163,8 @@ class Problem:
         n_d = len(self.disturbances)
         object.__setattr__(self, "d_nominal",
                            self._check_profile("d_nominal", self.d_nominal))
-        object.__setattr__(self, "w_lb", _frozen_array(self.w_lb, "w_lb", (n_d,)))
-        object.__setattr__(self, "w_ub", _frozen_array(self.w_ub, "w_ub", (n_d,)))
+        object.__setattr__(self, "w_lb", frozen_array(self.w_lb, "w_lb", (n_d,)))
+        object.__setattr__(self, "w_ub", frozen_array(self.w_ub, "w_ub", (n_d,)))
         bad = np.flatnonzero(self.w_lb > self.w_ub)
         if bad.size:
             i = int(bad[0])
@@ -234,7 +183,17 @@ class Problem:
         object.__setattr__(self, "constants", MappingProxyType(
             {str(k): float(v) for k, v in dict(self.constants).items()}))
         object.__setattr__(self, "path_names", tuple(self.path_names))
-        self._check_functions()
+        if bool(self.algebraic) != (self.alg is not None):
+            raise ProblemDefinitionError(
+                "algebraic and alg go together: a DAE declares its algebraic states and the "
+                f"function of their residuals (got {len(self.algebraic)} algebraic states and "
+                f"alg={'a function' if self.alg is not None else None}).")
+        if bool(self.terminal_rows) != (self.terminal is not None):
+            raise ProblemDefinitionError(
+                "terminal and terminal_rows go together: the function psi(x_N, ...) and one "
+                f"Signal (name, unit, bounds) per row (got {len(self.terminal_rows)} rows).")
+        from ccd.model.checks import check_functions
+        check_functions(self)
 
     def _midpoint(self, group: str) -> np.ndarray:
         sigs = self._group(group)
@@ -245,7 +204,7 @@ class Problem:
         return 0.5 * (lo_f + hi_f)
 
     def _check_profile(self, label: str, value: Any) -> np.ndarray:
-        arr = _frozen_array(value, label, (self.n_steps, len(self.disturbances)))
+        arr = frozen_array(value, label, (self.n_steps, len(self.disturbances)))
         lb = np.array([s.lb for s in self.disturbances])
         ub = np.array([s.ub for s in self.disturbances])
         out = np.argwhere((arr < lb) | (arr > ub))
@@ -258,65 +217,58 @@ class Problem:
             )
         return arr
 
-    def _check_functions(self) -> None:
-        x, u, d, p = (ca.SX.sym(s, n) for s, n in
-                      (("x", self.n_x), ("u", self.n_u), ("d", self.n_d), ("p", self.n_p)))
-        try:
-            xdot = _as_vector(self.dynamics(x, u, d, p))
-        except Exception as exc:  # a user function failing on SX symbols
-            raise ProblemDefinitionError(
-                f"dynamics(x, u, d, p) failed on CasADi SX symbols: {exc!r}; it must be pure "
-                "and use CasADi-compatible operations (ca.exp, ca.fmax, ...), not numpy/math."
-            ) from exc
-        if not hasattr(xdot, "shape") or tuple(xdot.shape) != (self.n_x, 1):
-            raise ProblemDefinitionError(
-                f"dynamics returned shape {getattr(xdot, 'shape', type(xdot))}; "
-                f"expected ({self.n_x}, 1), one derivative per state."
-            )
-        mid = [self._midpoint(g) for g in ("states", "inputs")]
-        value = np.array(ca.Function("f", [x, u, d, p], [xdot])(
-            mid[0], mid[1], self.d_nominal[0], self._midpoint("params")))
-        if not np.all(np.isfinite(value)):
-            raise ProblemDefinitionError(
-                f"dynamics returned non-finite values {value.ravel().tolist()} at a point inside "
-                "the bounds; a math.* or float() call on a CasADi symbol gives NaN silently: "
-                "use casadi functions (ca.exp, ca.sqrt, ...)."
-            )
-        try:
-            obj = self.objective(p, x)
-        except Exception as exc:
-            raise ProblemDefinitionError(
-                f"objective(p, x0) failed on CasADi SX symbols: {exc!r}."
-            ) from exc
-        if getattr(obj, "shape", (1, 1)) != (1, 1):
-            raise ProblemDefinitionError(
-                f"objective returned shape {obj.shape}; expected a scalar."
-            )
-        if self.tie_break is not None:
-            tb = self.tie_break(p, x)
-            if getattr(tb, "shape", (1, 1)) != (1, 1):
-                raise ProblemDefinitionError(
-                    f"tie_break returned shape {tb.shape}; expected a scalar."
-                )
-        if not (math.isfinite(self.tie_break_weight) and self.tie_break_weight >= 0):
-            raise ProblemDefinitionError(
-                f"tie_break_weight = {self.tie_break_weight!r}; expected a finite number >= 0."
-            )
-        if self.path is not None:
-            g = _as_vector(self.path(x, u, d, p))
-            if tuple(g.shape) != (len(self.path_names), 1):
-                raise ProblemDefinitionError(
-                    f"path returned shape {tuple(g.shape)} but path_names has "
-                    f"{len(self.path_names)} names; expected ({len(self.path_names)}, 1)."
-                )
-        elif self.path_names:
-            raise ProblemDefinitionError("path_names given without a path function.")
+    # ------------------------------------------------------------------ uniform functions
+    # Every consumer calls these: z is an argument whether or not the plant is a DAE.
+    def f(self, x, z, u, d, p):
+        """dx/dt as a column (the ODE's ``dynamics(x, u, d, p)`` ignores z)."""
+        if self.n_z:
+            return _as_vector(self.dynamics(x, z, u, d, p))
+        return _as_vector(self.dynamics(x, u, d, p))
+
+    def g(self, x, z, u, d, p):
+        """The algebraic residuals (an empty column for an ODE)."""
+        return _as_vector(self.alg(x, z, u, d, p)) if self.n_z else ca.DM(0, 1)
+
+    def h(self, x, z, u, d, p):
+        """The path rows (an empty column without ``path``)."""
+        if self.path is None:
+            return ca.DM(0, 1)
+        args = (x, z, u, d, p) if self.n_z else (x, u, d, p)
+        return _as_vector(self.path(*args))
+
+    def L(self, x, z, u, d, p):
+        """The stage cost (0 without ``stage_cost``)."""
+        if self.stage_cost is None:
+            return ca.DM(0)
+        return self.stage_cost(*((x, z, u, d, p) if self.n_z else (x, u, d, p)))
+
+    def Phi(self, x, z, p):
+        """The terminal cost (0 without ``terminal_cost``)."""
+        if self.terminal_cost is None:
+            return ca.DM(0)
+        return self.terminal_cost(*((x, z, p) if self.n_z else (x, p)))
+
+    def psi(self, x, z, p):
+        """The terminal rows (an empty column without ``terminal``)."""
+        if self.terminal is None:
+            return ca.DM(0, 1)
+        return _as_vector(self.terminal(*((x, z, p) if self.n_z else (x, p))))
+
+    @property
+    def has_trajectory_cost(self) -> bool:
+        """Whether J has a Lagrange or a Mayer term (it then depends on the run)."""
+        return self.stage_cost is not None or self.terminal_cost is not None
 
     # ------------------------------------------------------------------ sizes and arrays
     @property
     def n_x(self) -> int:
         """Number of states."""
         return len(self.states)
+
+    @property
+    def n_z(self) -> int:
+        """Number of algebraic states (0 for an ODE)."""
+        return len(self.algebraic)
 
     @property
     def n_u(self) -> int:
@@ -339,21 +291,26 @@ class Problem:
         return len(self.path_names)
 
     @property
+    def n_terminal(self) -> int:
+        """Number of terminal rows."""
+        return len(self.terminal_rows)
+
+    @property
     def t(self) -> np.ndarray:
         """Sample instants 0, dt, ..., n_steps*dt (s)."""
         return self.dt * np.arange(self.n_steps + 1)
 
     def names(self, group: str) -> tuple[str, ...]:
-        """Signal names of a group: ``states``, ``inputs``, ``disturbances`` or ``params``."""
+        """Signal names of a group (``states``, ``algebraic``, ``inputs``, ...)."""
         return tuple(s.name for s in self._group(group))
 
     def lb(self, group: str) -> np.ndarray:
         """Lower bounds of a group as an array."""
-        return np.array([s.lb for s in self._group(group)])
+        return np.array([s.lb for s in self._group(group)], dtype=float)
 
     def ub(self, group: str) -> np.ndarray:
         """Upper bounds of a group as an array."""
-        return np.array([s.ub for s in self._group(group)])
+        return np.array([s.ub for s in self._group(group)], dtype=float)
 
     @property
     def x0_lb(self) -> np.ndarray:
@@ -366,14 +323,18 @@ class Problem:
         return np.array([s.init_ub for s in self.states])
 
     @property
+    def z_guess(self) -> np.ndarray:
+        """Where the algebraic equations' solution is sought from."""
+        return np.array([s.guess for s in self.algebraic], dtype=float)
+
+    @property
     def du_max(self) -> np.ndarray:
         """Input rate limits per sample."""
         return np.array([s.rate for s in self.inputs])
 
     def _group(self, group: str) -> tuple[Signal, ...]:
-        groups = ("states", "inputs", "disturbances", "params")
-        if group not in groups:
-            raise unknown_name("signal group", group, groups)
+        if group not in GROUPS:
+            raise unknown_name("signal group", group, GROUPS)
         return getattr(self, group)
 
     def profile(self, name: str = "nominal") -> np.ndarray:
@@ -419,7 +380,8 @@ class Problem:
         return arr
 
     def design_objective(self, p: Any, x0: Any) -> Any:
-        """Return what the optimisers minimise: J plus the weighted tie-break (if any)."""
+        """Return the design part of what the optimisers minimise: J_design plus the weighted
+        tie-break (if any); the trajectory terms are added by each method along its run."""
         obj = self.objective(p, x0)
         if self.tie_break is not None and self.tie_break_weight > 0:
             obj = obj + self.tie_break_weight * self.tie_break(p, x0)

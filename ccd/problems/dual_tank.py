@@ -45,6 +45,34 @@ def dynamics(x, u, d, p):
     ]
 
 
+def dynamics_dae(x, z, u, d, p):
+    """Eq. 1 as written in the paper, with the mixing temperature T_m an algebraic state."""
+    M_r, T_h, T_c, T_r = x[1], x[2], x[3], x[4]
+    T_m = z[0]
+    m_f, m_r = u[0], u[1]
+    Q_h, T_s, m_e = d[0], d[1], d[2]
+    C_c, C_h, R_s = p[0], p[1], p[3]
+    m_m = m_f + m_r
+    return [
+        -m_f,
+        m_f - m_e,
+        (m_m * C_P * (T_m - T_h) + Q_h) / C_h,
+        ((m_m - m_e) * C_P * (T_h - T_c) + (T_s - T_c) / R_s) / C_c,
+        (m_m - m_e) * (T_c - T_r) / M_r,
+    ]
+
+
+def mixing(x, z, u, d, p):
+    """The mixing equation m_m T_m = m_f T_f + m_r T_r (kg/s K); dg/dT_m = m_m > 0 wherever
+    the loop-flow path row m_m >= m_e > 0 holds."""
+    return [(u[0] + u[1]) * z[0] - u[0] * p[2] - u[1] * x[4]]
+
+
+def path_dae(x, z, u, d, p):
+    """No reverse flow through the cooler (the DAE form's signature)."""
+    return path(x, u, d, p)
+
+
 def objective(p, x0):
     """M_sys = (C_c + C_h)/c_p + M_f0 + M_r0 (kg)."""
     return (p[0] + p[1]) / C_P + x0[0] + x0[1]
@@ -141,4 +169,20 @@ def make(*, w_scale: float = 1.0, dt: float = 1.0, t_final: float = 100.0) -> Pr
     )
 
 
+def make_dae(*, w_scale: float = 1.0, dt: float = 1.0, t_final: float = 100.0) -> Problem:
+    """The dual tank as a DAE: Eq. 1 with T_m an algebraic state (same overrides as ``make``).
+
+    Its designs equal the ODE form's (the substitution of T_m is exact); it exercises the
+    DAE path of every method.
+    """
+    ode = make(w_scale=w_scale, dt=dt, t_final=t_final)
+    return ode.replace(
+        name="dual_tank_dae", dynamics=dynamics_dae, path=path_dae,
+        algebraic=(Signal("T_m", "C", guess=25.0, description="mixed fluid temperature"),),
+        alg=mixing,
+        description=("Dual-tank thermal-management system as a DAE (Eq. 1 with the mixing "
+                     "temperature T_m algebraic).\n" + ode.description.split("\n", 1)[1]))
+
+
 register("dual_tank", make)
+register("dual_tank_dae", make_dae)

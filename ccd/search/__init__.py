@@ -59,8 +59,9 @@ class SearchOutcome:
     converged : bool
         The search's convergence test passed (not merely the budget spent).
     interrupted : bool
-        The search saw an interruption (its own signal handler, or ``evaluate_block``
-        returning None).
+        The search saw an interruption of its own (NOMAD's SIGINT handler). When
+        ``evaluate_block`` returned None the method knows why (its interruption or its
+        budget) and decides the status itself.
     """
 
     stop_reason: str

@@ -100,7 +100,7 @@ class Nomad:
         return SearchOutcome(
             stop_reason=reason,
             converged=int(out.get("run_flag", -99)) == 1 or "Min frame size" in reason,
-            interrupted=bool(stopped) or "ctrl-c" in reason.lower())
+            interrupted="ctrl-c" in reason.lower())  # NOMAD's own SIGINT handler
 
 
 register_search("nomad", Nomad, NomadOptions)
