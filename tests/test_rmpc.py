@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.optimize
-from hypothesis import given, reject, settings
+from hypothesis import event, given, reject, settings
 from hypothesis import strategies as st
 
 import ccd
@@ -16,21 +16,22 @@ from ccd.model.problem import Problem, Signal
 from tests.strategies import linear_plants, matrices
 
 
-def linear_problem_of(Ac, Bc, Ec, d_nominal, w: float) -> Problem:
+def linear_problem_of(Ac, Bc, Ec, d_nominal, w: float, x_bound=1.0) -> Problem:
     """A continuous-time linear plant dx/dt = Ac x + Bc u + Ec d with box bounds (one-step
     map: RK4, exact enough; the robust MPC works on its linearisation, which is the map
-    itself). States and inputs in [-1, 1], input rates 0.6, W = [-w, w]^nd, the mission as
-    long as ``d_nominal`` (n_steps, nd)."""
+    itself). States in [-x_bound, x_bound] (a float or one per state), inputs in [-1, 1],
+    input rates 0.6, W = [-w, w]^nd, the mission as long as ``d_nominal`` (n_steps, nd)."""
     Ac, Bc, Ec = (np.asarray(a, float) for a in (Ac, Bc, Ec))
     d_nominal = np.asarray(d_nominal, float)
     n, m, nd = Ac.shape[0], Bc.shape[1], Ec.shape[1]
+    xb = np.broadcast_to(np.asarray(x_bound, float), (n,))
 
     def dynamics(x, u, d, p):
         return ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u) + ca.mtimes(ca.DM(Ec), d)
 
     return Problem(
         name="linear",
-        states=tuple(Signal(f"x{i}", "-", -1.0, 1.0) for i in range(n)),
+        states=tuple(Signal(f"x{i}", "-", -float(xb[i]), float(xb[i])) for i in range(n)),
         inputs=tuple(Signal(f"u{i}", "-", -1.0, 1.0, rate=0.6) for i in range(m)),
         disturbances=tuple(Signal(f"d{i}", "-") for i in range(nd)),
         params=(Signal("unused", "-", 0.0, 1.0),),
@@ -113,16 +114,30 @@ def controllable_gain(mpc, lin):
 @settings(max_examples=25, deadline=None)
 @given(st.data())
 def test_tightened_qp_equals_vertex_enumeration(data):
+    """The tightened QP's feasibility and minimiser are those of the scenario QP over every
+    vertex sequence of W. The state bounds cut a drawn share into the worst case that C = 0
+    reaches (so that the robust rows bind: with fixed bounds C = 0 is nearly always optimal)."""
     n, m, nd = data.draw(st.integers(2, 3)), data.draw(st.integers(1, 2)), data.draw(
         st.integers(1, 2))
     w = data.draw(st.sampled_from([0.02, 0.1, 0.3]))
     horizon = data.draw(st.sampled_from([2, 3]))
-    pr = linear_problem_of(*data.draw(linear_plants(n, m, nd)), w)
-    mpc = RobustMPC(pr, RMPCOptions(horizon=horizon, compile=False))
+    plant = data.draw(linear_plants(n, m, nd))
     x = data.draw(matrices(1, n, -0.5, 0.5))[0]
     u_prev = data.draw(matrices(1, m, -0.3, 0.3))[0]
-    preview = pr.d_nominal[:horizon]
     p = np.array([0.5])
+    preview = plant[3][:horizon]
+    # the worst |x_i| over W with C = 0, per state, under the unit box (Bryson's weights, and
+    # so K, change a little with the bounds: the cut is approximate)
+    probe = RobustMPC(linear_problem_of(*plant, w), RMPCOptions(horizon=horizon, compile=False))
+    lin = linearize(probe.lin, x, u_prev, preview[0], p)
+    _, z0, Zw, _, _ = probe.row_maps(lin, controllable_gain(probe, lin), preview, x, u_prev,
+                                     preview[0])
+    worst = np.abs(z0) + np.abs(Zw) @ np.tile(probe.w_r, horizon)
+    rows = probe.rows
+    reach = np.array([worst[(rows.kind == 0) & (rows.signal == j)].max() for j in range(n)])
+    cut = data.draw(st.floats(0.6, 1.0))
+    pr = linear_problem_of(*plant, w, x_bound=np.maximum(cut * reach, 1e-3))
+    mpc = RobustMPC(pr, RMPCOptions(horizon=horizon, compile=False))
     lin = linearize(mpc.lin, x, u_prev, preview[0], p)
     K = controllable_gain(mpc, lin)
     out, _ = mpc.step(0, x, u_prev, preview, p, mpc.initial_state(x, u_prev, p))
@@ -131,6 +146,8 @@ def test_tightened_qp_equals_vertex_enumeration(data):
                zip(np.tile(pr.w_lb, horizon), np.tile(pr.w_ub, horizon), strict=True)])]
     C_ref, feasible_ref = scenario_qp(mpc, lin, K, preview, x, u_prev, corners)
     assert out.feasible == feasible_ref, out.reason
+    event("feasible, C != 0" if out.feasible and np.max(np.abs(C_ref)) > 1e-7 else
+          "feasible" if out.feasible else "infeasible")
     if out.feasible:
         assert np.allclose(out.info["C"], C_ref, atol=1e-6), (out.info["C"], C_ref)
 

@@ -74,17 +74,20 @@ class LQRGain:
         Raises
         ------
         NotStabilizableError
-            No controllable direction, or no stabilising Riccati solution.
+            No stabilising Riccati solution. (With no controllable direction the gain is
+            zero; uncontrollable modes are not checked for stability here: an integrating
+            one such as the dual tank's total mass is normal, and the robust rows and the
+            mission tube account for what it does.)
         """
-        if last is not None:
+        if last is not None and last.n_controllable:
             K, res, coupling = self._fn(last.n_controllable)(lin.A, lin.B, last.T, last.T_inv)
             if coupling[0, 0] <= RANK_TOL and res[0, 0] <= RICCATI_TOL:
                 return K, last.n_controllable, last
         dec = controllable_decomposition(lin.A, lin.B, self.x_range, self.u_range,
                                          tol=RANK_TOL)
         nc = dec.n_controllable
-        if nc == 0:
-            raise NotStabilizableError("no controllable direction at this point")
+        if nc == 0:  # nothing to feed back: no gain (the robust rows judge the open loop)
+            return np.zeros((self.n_u, self.n_x)), 0, dec
         K, res, _ = self._fn(nc)(lin.A, lin.B, dec.T, dec.T_inv)
         if res[0, 0] <= RICCATI_TOL:
             return K, nc, dec

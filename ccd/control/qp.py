@@ -46,14 +46,18 @@ class RobustQP:
         solver).
     compile : bool
         Compile the row construction to C (``ccd.compile``).
+    time_varying : bool
+        One linear model per horizon step around a plan (``linearization="trajectory"``).
     """
 
     def __init__(self, problem: Problem, rows: RowLayout, horizon: int, R_cost: np.ndarray,
-                 w_c: np.ndarray, w_r: np.ndarray, with_qp: bool, compile: bool) -> None:
+                 w_c: np.ndarray, w_r: np.ndarray, with_qp: bool, compile: bool,
+                 time_varying: bool = False) -> None:
         self.problem, self.rows, self.N = problem, rows, horizon
         self.w_c, self.w_r = w_c, w_r
         self.H = np.diag(np.tile(2.0 * R_cost, horizon))
-        maps, sym, (Zc, z0, Zw, Ze, Zu) = row_maps_function(problem, rows, horizon)
+        maps, sym, (Zc, z0, Zw, Ze, Zu) = row_maps_function(problem, rows, horizon,
+                                                            time_varying)
         self.maps_fn = maps
         self.param_names = list(sym)
         params = [sym[k] for k in self.param_names]
@@ -62,6 +66,7 @@ class RobustQP:
         self.n_var, self.n_rows = n_var, n_rows
         self.with_qp = with_qp
         n_active = ca.MX.sym("n_active")
+        terminal_step = ca.MX.sym("terminal_step")  # horizon step of the mission's end, or -1
         # the rows' bounds are inputs, not constants: a back-off (or any bound change) reuses
         # the same compiled function
         row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
@@ -70,11 +75,12 @@ class RobustQP:
         margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(w_r, horizon))) + t_margin
         shift = z0 + ca.mtimes(Zw, ca.DM(np.tile(w_c, horizon))) + t_shift
         last = ca.DM(np.where(rows.kind == 0, 0, -1)) + n_active
-        inactive = ca.DM(rows.step) > last
+        is_end = ca.DM((rows.kind == 4).astype(float))
+        inactive = ca.if_else(is_end, ca.DM(rows.step) != terminal_step, ca.DM(rows.step) > last)
         lba = ca.if_else(inactive, -np.inf, (row_lb - shift + margin) / s)
         uba = ca.if_else(inactive, np.inf, (row_ub - shift - margin) / s)
         A = ca.mtimes(ca.diag(1 / s), Zc)
-        inputs = [*params, n_active, row_lb, row_ub, t_margin, t_shift]
+        inputs = [*params, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift]
         # The row construction expands to SX (cheap per instruction), with one flat input and
         # one flat output [A (column-major), lba, uba, lba - uba].
         flat_in = ca.MX.sym("z", sum(v.numel() for v in inputs))
@@ -109,12 +115,13 @@ class RobustQP:
         """
         return QPSolver(self.H, self.n_rows) if self.with_qp else None
 
-    def tighten(self, args: list, n_active: int, row_lb: np.ndarray, row_ub: np.ndarray,
-             t_margin: np.ndarray, t_shift: np.ndarray) -> tuple[np.ndarray, ...]:
+    def tighten(self, args: list, n_active: int, terminal_step: int, row_lb: np.ndarray,
+                row_ub: np.ndarray, t_margin: np.ndarray, t_shift: np.ndarray
+                ) -> tuple[np.ndarray, ...]:
         """One compiled call: the scaled row matrix A, the tightened bounds and their gaps."""
         z = self._fn.input
-        for a, sl in zip((*args, n_active, row_lb, row_ub, t_margin, t_shift), self._in,
-                         strict=True):
+        for a, sl in zip((*args, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift),
+                         self._in, strict=True):
             z[sl] = np.ravel(a, order="F")
         flat = self._fn.run()
         A, lba, uba, gap = (flat[sl] for sl in self._out)
@@ -125,14 +132,15 @@ class RobustQP:
         Zc, z0, Zw, Ze, Zu = (np.array(v) for v in self.maps_fn(*args))
         return Zc, z0.ravel(), Zw, Ze, Zu
 
-    def tightened_bounds(self, z0, Zw, n_active, row_lb, row_ub, t_margin=0.0, t_shift=0.0):
+    def tightened_bounds(self, z0, Zw, n_active, row_lb, row_ub, t_margin=0.0, t_shift=0.0,
+                         terminal_step: int = -1):
         """Scaled tightened bounds (numpy) from the row maps; for checks and tests."""
         rows = self.rows
         margin = np.abs(Zw) @ np.tile(self.w_r, self.N) + t_margin
         shift = z0 + Zw @ np.tile(self.w_c, self.N) + t_shift
         lo = (row_lb - shift + margin) / rows.scale
         hi = (row_ub - shift - margin) / rows.scale
-        inactive = rows.inactive(n_active)
+        inactive = rows.inactive(n_active, terminal_step)
         lo[inactive] = -np.inf
         hi[inactive] = np.inf
         return lo, hi

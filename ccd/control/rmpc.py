@@ -25,7 +25,7 @@ import numpy as np
 from ccd.control.gain import LQRGain
 from ccd.control.protocol import ControllerOptions, StepOutcome, register_controller
 from ccd.control.qp import QPSolver, RobustQP
-from ccd.control.rows import row_layout, step_parameters
+from ccd.control.rows import row_groups, row_layout, step_parameters, step_parameters_tv
 from ccd.control.scaling import signal_ranges, weights
 from ccd.control.tube import Tube, empty_tube, hessians_function, propagate, tube_terms
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
@@ -79,9 +79,18 @@ class RMPCOptions(ControllerOptions):
         at the design run and D the tube's half-widths (an estimate). Off by default
         (docs/robust-mpc.md).
     backoff : mapping name -> (float, float), optional
-        Extra tightening of every predicted row of a state, (lower, upper) in the state's
-        units (a single float: both sides); rCCD's ``calibrate`` sizes it
-        (docs/robust-mpc.md).
+        Extra tightening of every predicted row of a group, (lower, upper) in the row's units
+        (a single float: both sides). Groups: a state or input name, ``"rate NAME"``,
+        ``"path NAME"``, an algebraic state's name, ``"terminal NAME"``. rCCD's ``calibrate``
+        sizes them (docs/robust-mpc.md).
+    linearization : {"step", "trajectory"}
+        ``"step"``: one linearisation at (x_k, u_{k-1}, d_k) held over the horizon (Alg. 1);
+        ``"trajectory"``: one per horizon step, at the points of the previous step's plan
+        (its inputs shifted by one, the states re-simulated on the nonlinear plant from x_k
+        under the previewed loads), so the rows follow the plant's nonlinearity along the
+        horizon; still one QP per step. The feedback gain is the LQR gain of the first
+        point's model. What linearisation error remains is the back-off's to cover
+        (``calibrate``; docs/robust-mpc.md).
     compile : bool, optional
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``).
         Default None: when a C compiler is found, unless the environment sets
@@ -100,6 +109,7 @@ class RMPCOptions(ControllerOptions):
     curvature: bool = False
     backoff: Mapping[str, float | tuple[float, float]] | None = None
     compile: bool | None = None
+    linearization: Literal["step", "trajectory"] = "step"
 
     def check(self) -> None:
         """Back-off values: a float >= 0 or a pair of them."""
@@ -116,15 +126,23 @@ class RMPCOptions(ControllerOptions):
                 raise ProblemDefinitionError(
                     f"option lqr_q[{key!r}] = {value!r}; expected a number >= 0.")
 
-    def backoff_arrays(self, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-        """Back-offs (lower, upper) per state, in the states' units (zeros when none)."""
-        names = problem.names("states")
-        lo, hi = np.zeros(len(names)), np.zeros(len(names))
+    def backoffs(self, problem: Problem) -> dict[str, tuple[float, float]]:
+        """Back-offs (lower, upper) per row group (``ccd.control.rows.row_groups``: a state,
+        an input, ``"rate NAME"``, ``"path NAME"``, an algebraic state, ``"terminal NAME"``),
+        in the rows' units.
+
+        Raises
+        ------
+        UnknownNameError
+            For a key that names no row group of the problem.
+        """
+        groups = row_groups(problem)
+        out = {}
         for key, value in dict(self.backoff or {}).items():
-            if key not in names:
-                raise unknown_name("backoff state", key, names)
-            lo[names.index(key)], hi[names.index(key)] = _backoff_pair(key, value)
-        return lo, hi
+            if key not in groups:
+                raise unknown_name("backoff row", key, groups)
+            out[key] = tuple(float(v) for v in _backoff_pair(key, value))
+        return out
 
 
 def _backoff_pair(key: str, value) -> np.ndarray:
@@ -153,11 +171,15 @@ class RMPCState:
     qp : QPSolver or None
         This mission's qpOASES instance, which hot-starts each step's QP from the last one
         (a fresh one per mission: ``RobustQP.new_solver``); None with ``solver="ipopt"``.
+    plan : ndarray (N_p, n_u) or None
+        ``linearization="trajectory"``: the inputs the last step planned for the next N_p
+        steps (shifted by one, the last repeated); None before the first step.
     """
 
     decomposition: Decomposition | None = None
     tube: Tube | None = None
     qp: QPSolver | None = None
+    plan: np.ndarray | None = None
 
 
 class RobustMPC:
@@ -174,10 +196,10 @@ class RobustMPC:
     def __init__(self, problem: Problem, options: RMPCOptions | None = None,
                  plant: SampledPlant | None = None) -> None:
         opt = options or RMPCOptions()
-        if opt.solver == "ipopt" and opt.tube != "horizon":
+        if opt.solver == "ipopt" and (opt.tube != "horizon" or opt.linearization != "step"):
             raise ProblemDefinitionError(
-                "solver='ipopt' (the NLP reference) supports tube='horizon' only; use "
-                "solver='qpoases' for tube='mission'.")
+                "solver='ipopt' (the NLP reference) supports tube='horizon' and "
+                "linearization='step' only; use solver='qpoases' for the others.")
         self.problem, self.options = problem, opt
         self.plant = plant or SampledPlant(problem)
         self.compile = resolve_compile(opt.compile)
@@ -196,11 +218,13 @@ class RobustMPC:
         self.w_c = 0.5 * (problem.w_lb + problem.w_ub)
         self.w_r = 0.5 * (problem.w_ub - problem.w_lb)
         self.rows = row_layout(problem, self.N, self.x_range, self.u_range,
-                               opt.backoff_arrays(problem))
+                               opt.backoffs(problem))
         self.lqr = LQRGain(problem.n_x, problem.n_u, self.Q, self.R, self.x_range,
                            self.u_range, self.compile)
+        self.time_varying = opt.linearization == "trajectory"
         self.qp = RobustQP(problem, self.rows, self.N, self.R_cost, self.w_c, self.w_r,
-                           with_qp=opt.solver == "qpoases", compile=self.compile)
+                           with_qp=opt.solver == "qpoases", compile=self.compile,
+                           time_varying=self.time_varying)
         self._nlp = None
         if opt.solver == "ipopt":
             from ccd.control.rmpc_nlp import RobustMPCNLP
@@ -243,42 +267,57 @@ class RobustMPC:
         x = np.asarray(x, float)
         u_e = np.asarray(u_prev, float)
         d_e = preview[0]
-        lin = linearize(self.lin, x, u_e, d_e, p)
+        if self.time_varying:
+            lins, x_bar, u_bar, end = self._plan(k, x, u_e, preview, p, state.plan)
+            lin = lins[0]
+        else:
+            lin = linearize(self.lin, x, u_e, d_e, p)
 
         def fail(reason, K=None, **info):
             K = np.zeros((pr.n_u, pr.n_x)) if K is None else K
             return StepOutcome(False, reason, u_e, np.zeros(pr.n_u), K, x, u_e, info), state
         if not (np.all(np.isfinite(lin.A)) and np.all(np.isfinite(lin.g))):
             return fail("linearisation is not finite at this point")
+        if self.time_varying and not all(np.all(np.isfinite(v.A)) and np.all(np.isfinite(v.g))
+                                         and np.all(np.isfinite(v.h)) for v in lins):
+            return fail("linearisation is not finite along the plan (the plan leaves the "
+                        "plant's domain)")
         try:
             K, n_c, dec = self.lqr.gain(lin, state.decomposition)
         except NotStabilizableError as exc:
             return fail(f"LQR: {exc}")
         n_active = min(self.N, pr.n_steps - k)
-        args = self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
+        terminal_step = pr.n_steps - k if pr.n_terminal and pr.n_steps - k <= self.N else -1
+        if self.time_varying:
+            args = self.qp.args(step_parameters_tv(pr, lins, K, x_bar, u_bar,
+                                                   np.asarray(u_prev, float), end))
+        else:
+            args = self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
         t_margin = t_shift = np.zeros(self.rows.size)
         if state.tube is not None and state.tube.G.shape[1]:
             t_margin, t_shift = tube_terms(*self.qp.tube_maps(args), state.tube)
-        A, lba, uba, gap = self.qp.tighten(args, n_active, self.rows.lb, self.rows.ub, t_margin,
-                                        t_shift)
+        A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
+                                           self.rows.ub, t_margin, t_shift)
+        if not (np.all(np.isfinite(A)) and np.all(~np.isnan(lba)) and np.all(~np.isnan(uba))):
+            return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
         if self._nlp is None:
             C, stats = state.qp.solve(A, lba, uba)
             status = str(stats.get("return_status", ""))
             if not stats.get("success", False):  # diagnose on the slow path
-                why = self._diagnose(args, n_active, t_margin, t_shift, status)
+                why = self._diagnose(args, n_active, t_margin, t_shift, status, terminal_step)
                 return fail(why, K, n_controllable=n_c)
             az = A @ C
             viol_rows = np.maximum(lba - az, az - uba)
         else:
             C, _, status = self._nlp.solve(step_parameters(pr, lin, K, preview, x, u_e, d_e),
-                                           n_active)
+                                           n_active, terminal_step)
             viol_rows = None
         if C is None or not np.all(np.isfinite(C)):
             return fail(f"{opt.solver}: {status}", K, n_controllable=n_c)
         if viol_rows is None:
-            Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift)
+            Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
             z = Zc @ C / self.rows.scale
             viol_rows = np.maximum(lo - z, z - hi)
         viol = float(np.max(viol_rows))
@@ -294,9 +333,31 @@ class RobustMPC:
         tube = state.tube
         if tube is not None:
             tube = self._next_tube(tube, lin, K, (x, u_e + c0, d_e, p))
-        return outcome, RMPCState(decomposition=dec, tube=tube, qp=state.qp)
+        plan = None
+        if self.time_varying:  # the inputs planned for the next steps, shifted by one
+            planned = u_e + C.reshape(self.N, pr.n_u)
+            plan = np.vstack([planned[1:], planned[-1:]])
+        return outcome, RMPCState(decomposition=dec, tube=tube, qp=state.qp, plan=plan)
 
     # ------------------------------------------------------------------ helpers
+    def _plan(self, k, x, u_prev, preview, p, plan):
+        """Linearisations along the plan: its inputs (u_prev held at the first step), its
+        states re-simulated on the nonlinear plant from x under the previewed loads."""
+        pr, N = self.problem, self.N
+        u_bar = np.tile(u_prev, (N, 1)) if plan is None else np.asarray(plan, float)
+        x_bar = np.empty((N + 1, pr.n_x))
+        x_bar[0] = x
+        for i in range(N):
+            x_bar[i + 1] = self.F_step(x_bar[i], u_bar[i], preview[i], p)[0].ravel()
+        lins = [linearize(self.lin, x_bar[i], u_bar[i], preview[i], p) for i in range(N)]
+        end = None
+        remaining = pr.n_steps - k
+        if pr.n_terminal and remaining <= N:  # the terminal rows' model at the mission's end
+            i = remaining - 1
+            end = linearize(self.lin, x_bar[i + 1], u_bar[i], preview[i], p)
+        return lins, x_bar, u_bar, end
+
+
     def row_maps(self, lin, K, preview, x_e, u_e, d_e):
         """Every row as ``z = Zc C + z0 + Zw W + Ze e + Zu e_u`` (numpy); for inspection."""
         return self.qp.row_maps(self.qp.args(step_parameters(self.problem, lin, K, preview,
@@ -306,10 +367,10 @@ class RobustMPC:
         """Gain at a linearisation: (K, n_controllable, decomposition used)."""
         return self.lqr.gain(lin, last)
 
-    def _bounds(self, args, n_active, t_margin, t_shift):
+    def _bounds(self, args, n_active, t_margin, t_shift, terminal_step=-1):
         Zc, z0, Zw, _, _ = self.qp.row_maps(args)
         lo, hi = self.qp.tightened_bounds(z0, Zw, n_active, self.rows.lb, self.rows.ub,
-                                          t_margin, t_shift)
+                                          t_margin, t_shift, terminal_step)
         return Zc, z0, lo, hi
 
     def _empty_band(self, gap: np.ndarray) -> str:
@@ -319,9 +380,9 @@ class RobustMPC:
                 + (" with the back-off" if self.options.backoff else "")
                 + " is too large for this step")
 
-    def _diagnose(self, args, n_active, t_margin, t_shift, status) -> str:
+    def _diagnose(self, args, n_active, t_margin, t_shift, status, terminal_step=-1) -> str:
         """Why the QP failed: an empty tightened band, or infeasibility of the rows jointly."""
-        Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift)
+        Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
         if np.max(lo - hi) > self.options.check_tol:
             return self._empty_band(lo - hi)
         return (f"robust QP infeasible (qpOASES: {status}); "

@@ -49,12 +49,12 @@ class RobustMPCNLP:
                      "bound_relax_factor": 0.0})
         self.opti, self.C, self.par, self.lb, self.ub, self.rows = opti, C, par, lb, ub, rows
 
-    def solve(self, values: dict, n_active: int):
+    def solve(self, values: dict, n_active: int, terminal_step: int = -1):
         """Solve one step; returns (C stacked like the QP's, success, status)."""
         opti, rows = self.opti, self.rows
         for key, value in values.items():  # (placeholders included when there is no path)
             opti.set_value(self.par[key], np.asarray(value, float).reshape(self.par[key].shape))
-        inactive = rows.inactive(n_active)
+        inactive = rows.inactive(n_active, terminal_step)
         opti.set_value(self.lb, np.where(inactive | ~np.isfinite(rows.lb), -BIG, rows.lb)
                        / rows.scale)
         opti.set_value(self.ub, np.where(inactive | ~np.isfinite(rows.ub), BIG, rows.ub)

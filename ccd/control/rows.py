@@ -28,10 +28,11 @@ from ccd.control.scaling import signal_ranges
 from ccd.model.plant import path_bounds, path_labels
 from ccd.model.problem import Problem
 
-__all__ = ["RowLayout", "row_layout", "symbolic_parameters", "symbolic_rows", "step_parameters",
+__all__ = ["RowLayout", "row_layout", "row_groups", "symbolic_parameters", "symbolic_rows",
+           "step_parameters", "step_parameters_tv",
            "row_maps_function", "KINDS"]
 
-KINDS = ("state", "input", "rate", "path")  # RowLayout.kind indexes this tuple
+KINDS = ("state", "input", "rate", "path", "terminal")  # RowLayout.kind indexes this tuple
 
 
 @dataclass(frozen=True)
@@ -51,65 +52,92 @@ class RowLayout:
         """Number of rows."""
         return int(self.lb.size)
 
-    def inactive(self, n_active: int) -> np.ndarray:
-        """Mask of the rows past the mission's end (shrinking horizon).
+    def inactive(self, n_active: int, terminal_step: int = -1) -> np.ndarray:
+        """Mask of the rows not imposed at this step.
 
-        States after horizon step n_active; inputs, rates and path rows after n_active - 1.
+        States after horizon step n_active (the shrinking horizon at the mission's end);
+        inputs, rates and path rows after n_active - 1; terminal rows everywhere but at
+        ``terminal_step``, the horizon step of the mission's end (-1: beyond the horizon).
         """
-        return self.step > np.where(self.kind == 0, n_active, n_active - 1)
+        past = self.step > np.where(self.kind == 0, n_active, n_active - 1)
+        return np.where(self.kind == 4, self.step != terminal_step, past)
+
+
+def row_groups(problem: Problem) -> tuple[str, ...]:
+    """Names of the constraint-row groups, as reports and back-offs name them.
+
+    States and inputs by their names, ``"rate NAME"`` per rate-limited input, ``"path NAME"``
+    per path row, algebraic states by their names, ``"terminal NAME"`` per terminal row.
+    """
+    return (problem.names("states") + problem.names("inputs")
+            + tuple(f"rate {n}" for n, r in zip(problem.names("inputs"), problem.du_max,
+                                                 strict=True) if np.isfinite(r))
+            + path_labels(problem) + tuple(f"terminal {n}" for n in problem.names("terminal_rows")))
 
 
 def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.ndarray,
-               backoff: tuple[np.ndarray, np.ndarray] | None = None) -> RowLayout:
-    """Rows of a horizon: every finite bound of states, inputs, rates and path rows.
+               backoff: dict[str, tuple[float, float]] | None = None) -> RowLayout:
+    """Rows of a horizon: every finite bound of states, inputs, rates, path and terminal rows.
 
-    ``backoff`` (lower, upper) per state tightens the state rows (in the states' units).
+    ``backoff`` maps a row group (:func:`row_groups`) to (lower, upper) tightenings in the
+    row's units.
     """
-    b_lo, b_hi = backoff if backoff is not None else (np.zeros(problem.n_x),) * 2
-    x_lb, x_ub = problem.lb("states") + b_lo, problem.ub("states") - b_hi
-    u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
+    backoff = backoff or {}
     du = problem.du_max
     h_lb, h_ub = path_bounds(problem)
     # path rows scaled by the sum of the input ranges (they are mostly flows); the algebraic
-    # states by their own ranges
+    # states and terminal rows by their own ranges
     h_scale = np.concatenate([np.full(problem.n_path, max(float(np.sum(u_range)), 1e-12)),
                               signal_ranges(problem.lb("algebraic"), problem.ub("algebraic"))])
-    h_labels = path_labels(problem)
+    t_lb, t_ub = problem.lb("terminal_rows"), problem.ub("terminal_rows")
+    t_scale = signal_ranges(t_lb, t_ub)
+    groups = [  # (kind, group names, lower bounds, upper bounds, scales)
+        (0, problem.names("states"), problem.lb("states"), problem.ub("states"), x_range),
+        (1, problem.names("inputs"), problem.lb("inputs"), problem.ub("inputs"), u_range),
+        (2, tuple(f"rate {n}" for n in problem.names("inputs")), -du, du,
+         np.where(np.isfinite(du), 2 * du, 1.0)),
+        (3, path_labels(problem), h_lb, h_ub, h_scale),
+        (4, tuple(f"terminal {n}" for n in problem.names("terminal_rows")), t_lb, t_ub,
+         t_scale),
+    ]
     cols: dict[str, list] = {k: [] for k in ("kind", "signal", "step", "lb", "ub", "scale")}
     labels: list[str] = []
-
-    def add(kind, j, i, lo, hi, s, label):
-        if np.isfinite(lo) or np.isfinite(hi):
-            for key, v in zip(cols, (kind, j, i, lo, hi, s), strict=True):
-                cols[key].append(v)
-            labels.append(label)
     for i in range(horizon):
-        for j, s in enumerate(problem.states):
-            add(0, j, i + 1, x_lb[j], x_ub[j], x_range[j], f"{s.name}[i={i + 1}]")
-        for j, s in enumerate(problem.inputs):
-            add(1, j, i, u_lb[j], u_ub[j], u_range[j], f"{s.name}[i={i}]")
-        for j, s in enumerate(problem.inputs):
-            add(2, j, i, -du[j], du[j], 2 * du[j] if np.isfinite(du[j]) else 1.0,
-                f"rate {s.name}[i={i}]")
-        for j, label in enumerate(h_labels):
-            add(3, j, i, h_lb[j], h_ub[j], h_scale[j], f"{label}[i={i}]")
+        for kind, names, lo, hi, scale in groups:
+            step = i + 1 if kind in (0, 4) else i
+            for j, name in enumerate(names):
+                if not (np.isfinite(lo[j]) or np.isfinite(hi[j])):
+                    continue
+                b_lo, b_hi = backoff.get(name, (0.0, 0.0))
+                for key, v in zip(cols, (kind, j, step, lo[j] + b_lo, hi[j] - b_hi, scale[j]),
+                                  strict=True):
+                    cols[key].append(v)
+                labels.append(f"{name}[i={step}]")
     return RowLayout(kind=np.array(cols["kind"], int), signal=np.array(cols["signal"], int),
                      step=np.array(cols["step"], int), lb=np.array(cols["lb"], float),
                      ub=np.array(cols["ub"], float), scale=np.array(cols["scale"], float),
                      labels=tuple(labels))
 
 
-def symbolic_parameters(problem: Problem, horizon: int, make=None) -> dict[str, ca.MX]:
+def symbolic_parameters(problem: Problem, horizon: int, make=None,
+                        time_varying: bool = False) -> dict[str, ca.MX]:
     """Symbols of one step's data: linear model, gain, preview, point, path model.
 
     ``make(name, rows, cols)`` creates each symbol (default ``ca.MX.sym``; the NLP reference
-    passes Opti parameters).
+    passes Opti parameters). With ``time_varying`` the model is one per horizon step, stacked
+    side by side (A (n, n N), ...), around a plan x_bar (n, N + 1), u_bar (m, N).
     """
     n, m, nd = problem.n_x, problem.n_u, problem.n_d
     nh = max(problem.n_path + problem.n_z, 1)
-    shapes = {"A": (n, n), "B": (n, m), "E": (n, nd), "g": (n, 1), "K": (m, n),
+    nt = max(problem.n_terminal, 1)
+    N = horizon if time_varying else 1
+    shapes = {"A": (n, n * N), "B": (n, m * N), "E": (n, nd * N), "g": (n, N), "K": (m, n),
               "dd": (nd, horizon), "x_e": (n, 1), "u_e": (m, 1), "u_prev": (m, 1),
-              "h": (nh, 1), "Hx": (nh, n), "Hu": (nh, m), "Hd": (nh, nd)}
+              "h": (nh, N), "Hx": (nh, n * N), "Hu": (nh, m * N), "Hd": (nh, nd * N),
+              "t": (nt, 1), "Tx": (nt, n), "Tu": (nt, m), "Td": (nt, nd)}
+    if time_varying:
+        shapes.update(x_e=(n, horizon + 1), u_e=(m, horizon))
+        del shapes["dd"]
     make = make or ca.MX.sym
     return {key: make(key, *shape) for key, shape in shapes.items()}
 
@@ -121,38 +149,88 @@ def step_parameters(problem: Problem, lin, K, preview, x_e, u_e, d_e) -> dict:
     else:  # one unused placeholder row (symbols cannot have zero rows here)
         path = {"h": np.zeros(1), "Hx": np.zeros((1, problem.n_x)),
                 "Hu": np.zeros((1, problem.n_u)), "Hd": np.zeros((1, problem.n_d))}
+    if problem.n_terminal:
+        end = {"t": lin.t, "Tx": lin.Tx, "Tu": lin.Tu, "Td": lin.Td}
+    else:
+        end = {"t": np.zeros(1), "Tx": np.zeros((1, problem.n_x)),
+               "Tu": np.zeros((1, problem.n_u)), "Td": np.zeros((1, problem.n_d))}
     return {"A": lin.A, "B": lin.B, "E": lin.E, "g": lin.g, "K": K,
-            "dd": (np.asarray(preview) - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e, **path}
+            "dd": (np.asarray(preview) - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e, **path,
+            **end}
+
+
+def step_parameters_tv(problem: Problem, lins: list, K, x_bar, u_bar, u_prev, end) -> dict:
+    """Numeric values of a time-varying step (``symbolic_parameters(time_varying=True)``).
+
+    ``lins[i]`` is the linearisation at (x_bar[i], u_bar[i], d_{k+i}); ``end`` the one whose
+    terminal model is used (at the mission's end inside the horizon, else any).
+    """
+    n_h = problem.n_path + problem.n_z
+
+    def stack(key, rows, cols):
+        return np.hstack([getattr(lin, key).reshape(rows, cols) for lin in lins])
+    out = {"A": stack("A", problem.n_x, problem.n_x), "B": stack("B", problem.n_x, problem.n_u),
+           "E": stack("E", problem.n_x, problem.n_d),
+           "g": np.column_stack([lin.g + x_bar[i] - x_bar[i + 1] for i, lin in enumerate(lins)]),
+           "K": K, "x_e": np.asarray(x_bar).T, "u_e": np.asarray(u_bar).T, "u_prev": u_prev}
+    if n_h:
+        out.update(h=np.column_stack([lin.h for lin in lins]), Hx=stack("Hx", n_h, problem.n_x),
+                   Hu=stack("Hu", n_h, problem.n_u), Hd=stack("Hd", n_h, problem.n_d))
+    else:
+        N = len(lins)
+        out.update(h=np.zeros((1, N)), Hx=np.zeros((1, problem.n_x * N)),
+                   Hu=np.zeros((1, problem.n_u * N)), Hd=np.zeros((1, problem.n_d * N)))
+    if problem.n_terminal:
+        out.update(t=end.t, Tx=end.Tx, Tu=end.Tu, Td=end.Td)
+    else:
+        out.update(t=np.zeros(1), Tx=np.zeros((1, problem.n_x)),
+                   Tu=np.zeros((1, problem.n_u)), Td=np.zeros((1, problem.n_d)))
+    return out
 
 
 def symbolic_rows(problem: Problem, rows: RowLayout, horizon: int, C, W, e, e_u, par):
     """Every constraint row of the horizon, by forward simulation of the linear model.
 
     ``dx_0 = e``; ``du_i = c_i + K dx_i``; ``dx_{i+1} = A dx_i + B du_i + E (dd_i + w_i) + g``;
-    the previously applied input is ``u_prev + e_u``. Rows follow ``rows``.
+    the previously applied input is ``u_prev + e_u``. Rows follow ``rows``. Time-varying: the
+    model of step i around the plan point (x_bar_i, u_bar_i), u_i = u_prev + c_i + K dx_i with
+    dx_i the deviation from x_bar_i (the same cost as the step model's).
     """
+    tv = "dd" not in par  # time-varying: one model per step around a plan (x_e, u_e columns)
+    n, m, nd = problem.n_x, problem.n_u, problem.n_d
+
+    def model(key, i, cols):
+        return par[key][:, i * cols:(i + 1) * cols] if tv else par[key]
     dx = e
-    xs, us, rates, paths = [None], [], [], []
+    xs, us, rates, paths, ends = [None], [], [], [], [None]
     u_last = par["u_prev"] + e_u
     for i in range(horizon):
+        # du: the input's deviation from the linearisation point; C stays the change from
+        # u_prev (step) or from the previous input (time-varying: the point is the plan's)
         du = C[:, i] + ca.mtimes(par["K"], dx)
-        u = par["u_e"] + du
+        if tv:
+            du = du + par["u_prev"] - par["u_e"][:, i]
+        u = (par["u_e"][:, i] if tv else par["u_e"]) + du
         us.append(u)
         rates.append(u - u_last)
         u_last = u
-        dist = par["dd"][:, i] + W[:, i]
+        dist = W[:, i] if tv else par["dd"][:, i] + W[:, i]
         if problem.n_path + problem.n_z:
-            paths.append(par["h"] + ca.mtimes(par["Hx"], dx) + ca.mtimes(par["Hu"], du)
-                         + ca.mtimes(par["Hd"], dist))
-        dx = (ca.mtimes(par["A"], dx) + ca.mtimes(par["B"], du) + ca.mtimes(par["E"], dist)
-              + par["g"])
-        xs.append(par["x_e"] + dx)
-    groups = (xs, us, rates, paths)
+            paths.append(model("h", i, 1) + ca.mtimes(model("Hx", i, n), dx)
+                         + ca.mtimes(model("Hu", i, m), du) + ca.mtimes(model("Hd", i, nd), dist))
+        dx = (ca.mtimes(model("A", i, n), dx) + ca.mtimes(model("B", i, m), du)
+              + ca.mtimes(model("E", i, nd), dist) + model("g", i, 1))
+        xs.append((par["x_e"][:, i + 1] if tv else par["x_e"]) + dx)
+        if problem.n_terminal:  # psi at x_{i+1}, the last input and disturbance held
+            ends.append(par["t"] + ca.mtimes(par["Tx"], dx) + ca.mtimes(par["Tu"], du)
+                        + ca.mtimes(par["Td"], dist))
+    groups = (xs, us, rates, paths, ends)
     return ca.vertcat(*(groups[kd][i][j] for kd, j, i in
                         zip(rows.kind, rows.signal, rows.step, strict=True)))
 
 
-def row_maps_function(problem: Problem, rows: RowLayout, horizon: int):
+def row_maps_function(problem: Problem, rows: RowLayout, horizon: int,
+                      time_varying: bool = False):
     """Build ``(params...) -> (Z_c, z_0, Z_w, Z_e, Z_u)`` and its symbolic pieces.
 
     Returns
@@ -164,7 +242,7 @@ def row_maps_function(problem: Problem, rows: RowLayout, horizon: int):
     exprs : tuple
         (Z_c, z_0, Z_w, Z_e, Z_u) as MX expressions of the symbols (for the compiled step).
     """
-    sym = symbolic_parameters(problem, horizon)
+    sym = symbolic_parameters(problem, horizon, time_varying=time_varying)
     C = ca.MX.sym("C", problem.n_u, horizon)
     W = ca.MX.sym("W", problem.n_d, horizon)
     e = ca.MX.sym("e", problem.n_x)

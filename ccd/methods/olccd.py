@@ -61,6 +61,15 @@ class OLCCDOptions(Options):
     ALIASES: ClassVar[dict[str, str]] = {"integrator": "discretisation.method",
                                          "substeps": "discretisation.substeps"}
 
+    def check(self) -> None:
+        """Check the IPOPT options against IPOPT's own (``ccd.ipopt_options``)."""
+        from ccd.ipopt_options import check
+        check(self.ipopt)
+
+    def check_problem(self, problem: Problem) -> None:
+        """Check the profile is one of the problem's (``ccd.solve`` calls this first)."""
+        problem.profile(self.profile)
+
 
 def run(problem: Problem, options: OLCCDOptions) -> Result:
     """Solve OL CCD (see module docstring).

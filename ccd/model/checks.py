@@ -101,6 +101,12 @@ def check_functions(pr) -> None:
 
 def _consistent_z(pr, x, z, u, d, p, res, x_m, u_m, d_m, p_m) -> np.ndarray:
     """Solve g = 0 at the check point from the guesses and check that dg/dz is regular there."""
+    jac = ca.jacobian(res, z)
+    if ca.sprank(jac.sparsity()) < pr.n_z:
+        raise ProblemDefinitionError(
+            f"the algebraic block dg/dz is structurally singular (rank "
+            f"{ca.sprank(jac.sparsity())} < {pr.n_z} algebraic states): the DAE must be index 1, "
+            "each algebraic state determined by alg(x, z, u, d, p) = 0.")
     G = ca.Function("g", [z, ca.vertcat(x, u, d, p)], [res])
     solver = ca.rootfinder("check_z", "newton", G, {"error_on_fail": False, "max_iter": 100})
     other = np.concatenate([x_m, u_m, d_m, p_m])

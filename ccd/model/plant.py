@@ -15,7 +15,7 @@ reference and for deployment runs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import casadi as ca
@@ -27,6 +27,7 @@ from ccd.options import Options, option
 
 __all__ = ["Discretisation", "Integrator", "SampledPlant", "one_step_map", "linearization",
            "linearize", "path_function", "path_bounds", "path_labels", "algebraic_function",
+           "terminal_function",
            "Linearization", "Packed", "rollout"]
 
 INTEGRATORS = ("rk4", "cvodes", "idas", "collocation")
@@ -225,8 +226,8 @@ class Linearization:
     """Local affine model of the one-step map at (x_e, u_e, d_e).
 
     ``x_next ~ x_e + g + A dx + B du + E dd`` with ``g = F(x_e, u_e, d_e) - x_e`` the affine
-    term (the point is not an equilibrium), and likewise for the path constraints
-    ``h ~ h_e + Hx dx + Hu du + Hd dd``.
+    term (the point is not an equilibrium), and likewise for the path rows
+    ``h ~ h_e + Hx dx + Hu du + Hd dd`` and the terminal rows ``psi ~ t + Tx dx + ...``.
     """
 
     A: np.ndarray
@@ -237,6 +238,10 @@ class Linearization:
     Hx: np.ndarray
     Hu: np.ndarray
     Hd: np.ndarray
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    Tx: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    Tu: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    Td: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 def path_function(problem: Problem, iterations: int = 8) -> ca.Function:
@@ -286,19 +291,30 @@ def linearization(problem: Problem, F: ca.Function) -> ca.Function:
     xn = F(x, u, d, p)
     hf = path_function(problem)
     h = hf(x, u, d, p)
+    t = terminal_function(problem)(x, u, d, p)
     outs = [xn - x, ca.jacobian(xn, x), ca.jacobian(xn, u), ca.jacobian(xn, d),
-            h, ca.jacobian(h, x), ca.jacobian(h, u), ca.jacobian(h, d)]
+            h, ca.jacobian(h, x), ca.jacobian(h, u), ca.jacobian(h, d),
+            t, ca.jacobian(t, x), ca.jacobian(t, u), ca.jacobian(t, d)]
     return ca.Function("lin", [x, u, d, p], outs, ["x", "u", "d", "p"],
-                       ["g", "A", "B", "E", "h", "Hx", "Hu", "Hd"])
+                       ["g", "A", "B", "E", "h", "Hx", "Hu", "Hd", "t", "Tx", "Tu", "Td"])
+
+
+def terminal_function(problem: Problem, iterations: int = 8) -> ca.Function:
+    """Build psi(x, u, d, p) -> the terminal rows at a state (z solved from x, u, d, p)."""
+    x, u, d, p = _symbols(problem)
+    z = algebraic_function(problem, iterations)(x, u, d, p)[0] if problem.n_z else ca.SX(0, 1)
+    psi = problem.psi(x, z, p) if problem.n_terminal else ca.SX(0, 1)
+    return ca.Function("psi", [x, u, d, p], [psi], ["x", "u", "d", "p"], ["psi"])
 
 
 def linearize(lin, x, u, d, p) -> Linearization:
     """Evaluate a function from :func:`linearization` (or its Packed form) into arrays."""
     if isinstance(lin, Packed):
-        g, A, B, E, h, Hx, Hu, Hd = lin(x, u, d, p)
+        g, A, B, E, h, Hx, Hu, Hd, t, Tx, Tu, Td = lin(x, u, d, p)
     else:
-        g, A, B, E, h, Hx, Hu, Hd = (np.array(v) for v in lin(x, u, d, p))
-    return Linearization(A=A, B=B, E=E, g=g.ravel(), h=h.ravel(), Hx=Hx, Hu=Hu, Hd=Hd)
+        g, A, B, E, h, Hx, Hu, Hd, t, Tx, Tu, Td = (np.array(v) for v in lin(x, u, d, p))
+    return Linearization(A=A, B=B, E=E, g=g.ravel(), h=h.ravel(), Hx=Hx, Hu=Hu, Hd=Hd,
+                         t=t.ravel(), Tx=Tx, Tu=Tu, Td=Td)
 
 
 def rollout(F: ca.Function, x0, U, D, p) -> np.ndarray:
