@@ -102,8 +102,10 @@ def rmpc(out: dict) -> None:
         state = mpc.initial_state(None, None, p)
 
         def run_steps(mpc=mpc, state=state):
+            # the state threaded as in a mission (the last decomposition is reused, the QP
+            # hot-starts), at every fifth step of a design run
             for k, x, u, prev in steps:
-                mpc.step(k, x, u, prev, p, state)
+                _, state = mpc.step(k, x, u, prev, p, state)
         out[f"rmpc_step_{label}_s"] = median_time(run_steps, 5) / len(steps)
     out["rmpc_step_nlp_over_qp"] = out["rmpc_step_nlp_s"] / out["rmpc_step_qp_s"]
     out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
@@ -115,6 +117,24 @@ def rmpc(out: dict) -> None:
     out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(both), 7)
     out["inner_eval_mission_over_horizon"] = (out["inner_eval_mission_s"]
                                               / out["inner_eval_horizon_s"])
+
+
+@section
+def dae(out: dict) -> None:
+    """The dual tank as a DAE (T_m algebraic) beside its ODE form: OL CCD and one evaluation."""
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    forms = {"ode": ccd.problems.get("dual_tank"), "dae": ccd.problems.get("dual_tank_dae")}
+    for key, problem in forms.items():
+        out[f"olccd_{key}_s"] = median_time(lambda p=problem: ccd.solve(p, method="olccd"), 3)
+        ev = Evaluator(problem, RCCDOptions.of())
+        assert ev.evaluate(FEASIBLE).feasible  # noqa: S101
+        out[f"inner_eval_{key}_s"] = median_time(lambda ev=ev: ev.evaluate(FEASIBLE), 7)
+    for method in ("idas", "collocation"):
+        out[f"olccd_dae_{method}_s"] = median_time(
+            lambda m=method: ccd.solve(forms["dae"], method="olccd", integrator=m), 1)
+    out["olccd_dae_over_ode"] = out["olccd_dae_s"] / out["olccd_ode_s"]
+    out["inner_eval_dae_over_ode"] = out["inner_eval_dae_s"] / out["inner_eval_ode_s"]
 
 
 @section

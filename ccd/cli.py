@@ -11,8 +11,12 @@
 PROBLEM is a registered name, an entry point of the group ``ccd.problems``, a file and its
 factory (``path/to/plant.py:make``) or a module and its factory (``package.module:make``).
 
-Errors print one line and exit with status 2 (1 for a failed solve); ``--debug`` shows the
-traceback.
+Exit status: 0 done; 1 a solve that found no feasible design, or a design that violates a
+constraint (``simulate``, ``certify``); 2 any error, printed as one line (``--debug`` shows
+the traceback); 128 + the signal's number (130 for SIGINT, 143 for SIGTERM) for a solve
+stopped by a signal, after saving the best design so far. ``ccd solve`` checks ``--out`` is
+writable before it starts and never replaces an existing file with a failed, infeasible or
+interrupted result: that one is written beside it (``rccd.infeasible.h5``) unless ``--force``.
 """
 
 from __future__ import annotations
@@ -20,28 +24,59 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
+import warnings
 from pathlib import Path
 
 from ccd.errors import CCDError
 
 log = logging.getLogger("ccd")
 
+_JSON_START = tuple('{["-0123456789')  # a value starting so must be valid JSON
 
-def _parse_value(text: str):
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit status 2."""
+
+    def error(self, message: str):  # noqa: D102 (argparse's hook)
+        self.exit(2, f"ccd: error: {message} (ccd {self.prog.split(' ', 1)[-1]} --help)\n"
+                  if " " in self.prog else f"ccd: error: {message} (ccd --help)\n")
+
+
+def _parse_value(text: str, key: str = "", flag: str = "-o"):
+    """Parse a JSON value; a plain word (not starting like JSON) is a string.
+
+    Raises
+    ------
+    CCDError
+        For text that starts like JSON (a brace, a bracket, a quote, a digit, a minus) but is
+        not valid JSON: rejected before any work.
+    """
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except json.JSONDecodeError as exc:
+        if text.strip().startswith(_JSON_START):
+            raise CCDError(
+                f"{flag} {key}={text}: the value is not valid JSON ({exc.msg} at character "
+                f"{exc.pos}); expected JSON (e.g. {key}='{{\"name\": 1.0}}') or a plain word."
+            ) from None
         return text
 
 
-def _options(pairs: list[str]) -> dict:
-    out = {}
+def _options(pairs: list[str] | None, flag: str = "-o") -> dict:
+    out: dict = {}
     for pair in pairs or []:
         if "=" not in pair:
-            raise CCDError(f"option {pair!r} is not KEY=VALUE (e.g. -o max_evals=200).")
+            raise CCDError(f"{flag} {pair!r} is not KEY=VALUE (e.g. {flag} max_evals=200).")
         key, value = pair.split("=", 1)
-        out[key.strip()] = _parse_value(value)
+        key = key.strip()
+        if not key:
+            raise CCDError(f"{flag} {pair!r} has no name before '='; expected KEY=VALUE.")
+        if key in out:
+            raise CCDError(f"{flag} {key} is given twice ({out[key]!r} and {value!r}); give it "
+                           "once.")
+        out[key] = _parse_value(value, key, flag)
     return out
 
 
@@ -56,27 +91,83 @@ def _cmd_problems(args) -> int:
     return 0
 
 
+def _beside(path: Path, status: str) -> Path:
+    """Where a result that must not replace ``path`` goes: ``stem.<status><suffix>``."""
+    return path.with_name(f"{path.stem}.{status}{path.suffix or '.h5'}")
+
+
 def _cmd_solve(args) -> int:
     import ccd
+    from ccd import signals
     from ccd.report import design_table
+    from ccd.result import Status, check_locked, check_writable
     options = _options(args.option)
-    for key in ("workers", "max_evals", "seed"):
+    for key in ("workers", "max_evals", "seed", "checkpoint", "checkpoint_every", "resume"):
         value = getattr(args, key, None)
         if value is not None:
+            if key in options:
+                raise CCDError(f"option {key} is given twice (-o {key}=... and "
+                               f"--{key.replace('_', '-')}); give it once.")
             options[key] = value
-    problem = ccd.problems.get(args.problem, **_options(args.set))
+    out = Path(args.out) if args.out else None
+    if out is not None:  # before any work: a design is never found and then lost
+        check_writable(out, "--out")
+        check_locked(out)
+        for key in ("checkpoint", "resume"):
+            if options.get(key) and os.path.abspath(str(options[key])) == os.path.abspath(out):
+                raise CCDError(f"--{key} {options[key]} is the --out file; expected another "
+                               "file (a checkpoint is JSON, a design HDF5).")
+    problem = ccd.problems.get(args.problem, **_options(args.set, "--set"))
     if args.method == "rccd" and not args.quiet:
         options.setdefault("progress", True)
-    result = ccd.solve(problem, method=args.method, **options)
-    print(design_table([result]))
-    print(f"status: {result.status.value} ({result.message})")
-    seconds = result.stats.get("t_total_all_s", result.stats.get("t_total_s"))
-    if seconds is not None:
-        print(f"time: {seconds:.1f} s")
-    if args.out:
-        path = result.save(args.out)
-        print(f"saved {path}")
-    return 0 if result.status.ok else 1
+    with signals.handled():
+        result = ccd.solve(problem, method=args.method, **options)
+        stopped_by = signals.requested()
+        print(design_table([result]))
+        print(f"status: {result.status.value} ({result.message})")
+        seconds = result.stats.get("t_total_all_s", result.stats.get("t_total_s"))
+        if seconds is not None:
+            print(f"time: {seconds:.1f} s")
+        if out is not None:
+            target = out
+            if out.exists() and result.status not in (Status.SUCCESS, Status.BUDGET) \
+                    and not args.force:
+                target = _beside(out, result.status.value)
+            path = result.save(target)
+            if target != out:
+                print(f"kept the existing {out} (a {result.status.value} result never replaces "
+                      f"a file; --force lets it); saved {path}")
+            else:
+                print(f"saved {path}")
+        stopped_by = stopped_by or signals.requested()  # a signal while saving: saved first
+    if stopped_by or result.status is Status.INTERRUPTED:
+        where = "saved" if out else "not saved (no --out)"
+        print(f"ccd: stopped by {stopped_by or 'an interruption'}; the result "
+              f"({result.status.value}) is {where}", file=sys.stderr)
+        return signals.exit_code(stopped_by)
+    return 0 if result.status in (Status.SUCCESS, Status.BUDGET) else 1
+
+
+def _problem_args(args):
+    """Return the problem given by --problem and --set, or None (the file's own)."""
+    if args.problem is None:
+        if args.set:
+            raise CCDError("--set needs --problem (the overrides apply to the problem given).")
+        return None
+    import ccd
+    return ccd.problems.get(args.problem, **_options(args.set, "--set"))
+
+
+def _judged(args):
+    """Return the design and the problem to judge it against (rebuilt or given)."""
+    import ccd
+    from ccd.rebuild import problem_for
+    result = ccd.load(args.file)
+    given = _problem_args(args)
+    if given is not None and args.stored:
+        raise CCDError("--stored and --problem exclude each other: --stored takes the "
+                       "file's arrays over its own rebuilt problem.")
+    return result, problem_for(result, given, stored=args.stored)
 
 
 def _cmd_show(args) -> int:
@@ -86,41 +177,53 @@ def _cmd_show(args) -> int:
     print(f"{result.method} design of {result.problem.name!r}, status {result.status.value}: "
           f"{result.message}")
     print(design_table([result]))
+    try:
+        from ccd.rebuild import problem_for
+        problem_for(result)
+        s = result.problem
+        print(f"problem: rebuilt from {s.source or s.name!r}, matches the file")
+    except CCDError as exc:  # shown from the file all the same
+        print(f"problem: {exc}")
     return 0
 
 
 def _cmd_simulate(args) -> int:
     import ccd
-    result = ccd.load(args.file)
-    sim = ccd.simulate(result, disturbance=args.profile, integrator=args.integrator)
+    result, problem = _judged(args)
+    sim = ccd.simulate(result, disturbance=args.profile, integrator=args.integrator,
+                       problem=problem)
     print(sim.report.text())
     return 0 if sim.report.ok else 1
 
 
 def _cmd_certify(args) -> int:
     import ccd
-    result = ccd.load(args.file)
-    rob = ccd.robustness(result, n=args.draws, seed=args.seed)
-    adv = ccd.adversarial(result)
-    print(f"robustness: {rob.summary()['violating']}/{rob.n} draws (seed "
-          f"{rob.seed}) leave a state bound by more than {rob.threshold:g} of its range; "
-          f"worst {rob.worst:+.3g}" + (f", most often {rob.most_failing}" if rob.most_failing
-                                       else ""))
-    print(f"adversarial: {adv.n_sequences} worst-case load sequences of the linear tube; "
-          f"worst {adv.worst:+.3g} of a range on the nonlinear plant, {adv.linear_worst:+.3g} "
-          "on the linearised loop")
-    for key, value in adv.excess.items():
-        print(f"  {key}: out by {value:.4g}")
-    ok = rob.worst <= rob.threshold and adv.worst <= 0
+    from ccd.analysis.robustness import MAX_DRAWS
+    from ccd.options import check_number
+    check_number("--draws", args.draws, int, lo=1, hi=MAX_DRAWS)
+    check_number("--seed", args.seed, int, lo=0, hi=2**63 - 1)
+    result, problem = _judged(args)
+    rob = ccd.robustness(result, n=args.draws, seed=args.seed, problem=problem)
+    adv = ccd.adversarial(result, problem=problem)
+    print(rob.text())  # every row, each kind, the objective over the draws
+    print(adv.text())  # every row's tube extremes; the rows left, in their units
+    ok = rob.worst <= rob.threshold and not adv.excess  # excess: above the rounding tolerance
     return 0 if ok else 1
 
 
 def _cmd_plot(args) -> int:
     import ccd
+    from ccd.result import check_writable
+    out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
+    check_writable(out, "--out")
     results = [ccd.load(f) for f in args.files]
+    if args.profile is not None:  # deployed first: each judged against its own problem
+        from ccd.rebuild import problem_for
+        given = _problem_args(args)
+        for r in results:
+            problem_for(r, given, stored=args.stored)
     stems = [Path(f).stem for f in args.files]
     labels = stems if len(set(stems)) == len(stems) else [str(f) for f in args.files]
-    out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
     ccd.plot(results, profile=args.profile, out=out, labels=labels)
     print(f"wrote {out}")
     return 0
@@ -138,12 +241,21 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _judge_flags(p) -> None:
+    p.add_argument("--problem", help="judge against this problem (as for solve) instead of "
+                   "the file's own, rebuilt and checked against the file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override of --problem (JSON value), repeatable")
+    p.add_argument("--stored", action="store_true",
+                   help="rebuild the file's dynamics but take its stored bounds, W, profiles")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser of the ``ccd`` command."""
-    parser = argparse.ArgumentParser(prog="ccd", description="Control co-design with CasADi.")
+    parser = _Parser(prog="ccd", description="Control co-design with CasADi.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     sub.add_parser("problems", help="list registered problems").set_defaults(func=_cmd_problems)
 
@@ -151,7 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("problem", help="registered name, entry point, FILE.py:FACTORY or "
                    "module:FACTORY")
     p.add_argument("--method", default="rccd", help="olccd or rccd (default rccd)")
-    p.add_argument("--out", help="HDF5 file to write")
+    p.add_argument("--out", help="HDF5 file to write (checked writable before the solve)")
+    p.add_argument("--force", action="store_true",
+                   help="let a failed, infeasible or interrupted result replace --out")
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
                    help="method option (JSON value), repeatable")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -159,6 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="rccd: parallel evaluations")
     p.add_argument("--max-evals", dest="max_evals", type=int, help="rccd: NOMAD budget")
     p.add_argument("--seed", type=int, help="rccd: NOMAD seed")
+    p.add_argument("--checkpoint", metavar="FILE",
+                   help="rccd: write the search state to FILE as it goes (JSON)")
+    p.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, metavar="N",
+                   help="rccd: evaluations between two writes of the checkpoint (50)")
+    p.add_argument("--resume", metavar="FILE",
+                   help="rccd: continue the run checkpointed in FILE (same problem, options)")
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("show", help="print a saved design")
@@ -169,12 +289,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--profile", default="nominal", help="disturbance profile name")
     p.add_argument("--integrator", default="cvodes", choices=("cvodes", "rk4"))
+    _judge_flags(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("certify", help="robustness draws and adversarial check of a design")
     p.add_argument("file")
     p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    _judge_flags(p)
     p.set_defaults(func=_cmd_certify)
 
     p = sub.add_parser("plot", help="plot the states, inputs and disturbances of designs")
@@ -182,6 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default=None,
                    help="deploy on this profile first (default: the designs' own trajectories)")
     p.add_argument("--out", help="PNG to write (default: the first FILE with suffix .png)")
+    _judge_flags(p)
     p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("reproduce", help="reproduce the paper: Table 1, case studies, figures")
@@ -195,21 +318,73 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ccd`` command."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())  # a message over several lines, on one
+    return text or type(exc).__name__
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line each on stderr (``ccd: warning: ...``)."""
     try:
-        return int(args.func(args) or 0)
+        print(f"ccd: warning: {_one_line(message) if isinstance(message, Warning) else message}",
+              file=sys.stderr if file is None else file)
+    except (OSError, ValueError):
+        pass
+
+
+def _quiet_stdout() -> None:
+    """Stdout's reader went away (``ccd show f.h5 | head -1``): drop the rest silently."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ccd`` command (exit status: the module docstring)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed on one line
+        return exc.code if isinstance(exc.code, int) else 2
+    logging.basicConfig(level=logging.WARNING, format="ccd: %(levelname)s: %(message)s")
+    previous = warnings.showwarning
+    if not args.debug:
+        warnings.showwarning = _show_warning
+    try:
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 0
     except KeyboardInterrupt:
-        print("ccd: interrupted", file=sys.stderr)
+        print("ccd: interrupted (nothing to save yet)", file=sys.stderr)
         return 130
-    except (CCDError, TypeError, FileNotFoundError, OSError) as exc:
+    except (CCDError, OSError) as exc:
         if args.debug:
             raise
-        print(f"ccd: error: {exc}", file=sys.stderr)
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
+            exc = OSError(f"{exc.strerror or exc}: {exc.filename!r}")
+        _error(f"ccd: error: {_one_line(exc)}")
         return 2
+    except Exception as exc:  # a bug or an unforeseen input: still one line, exit 2
+        if args.debug:
+            raise
+        _error(f"ccd: internal error: {type(exc).__name__}: {_one_line(exc)[:300]} (run "
+               "`ccd --debug ...` for the traceback)")
+        return 2
+    finally:
+        warnings.showwarning = previous
+
+
+def _error(text: str) -> None:
+    try:
+        print(text, file=sys.stderr)
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -33,9 +33,10 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from ccd.errors import ProblemDefinitionError, unknown_name
+from ccd.errors import ProblemDefinitionError, UnknownNameError, unknown_name
 
-__all__ = ["Options", "option", "build", "as_dict", "option_names", "PartRegistry"]
+__all__ = ["Options", "option", "build", "as_dict", "option_names", "PartRegistry",
+           "check_number"]
 
 
 def option(default: Any = dataclasses.MISSING, *, lo: float | None = None,
@@ -105,6 +106,38 @@ def _number(name: str, value: Any, kind: type, meta: Mapping) -> Any:
     if hi is not None and value > hi:
         raise _label(name, value, f"{what} <= {hi:.12g}")
     return value
+
+
+def check_number(name: str, value: Any, kind: type = float, *, lo: float | None = None,
+                 hi: float | None = None, lo_open: bool = False) -> Any:
+    """Check one number as an option field is checked (for arguments outside options).
+
+    Parameters
+    ----------
+    name : str
+        How the value is named in the message (``"n"``, ``"threshold"``).
+    value : object
+        The value received.
+    kind : {int, float}
+        ``int`` (a bool is not an int; a float with an integer value is accepted) or
+        ``float`` (finite).
+    lo, hi, lo_open
+        Inclusive bounds (``lo`` exclusive with ``lo_open``).
+
+    Returns
+    -------
+    int or float
+        The value, converted.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        ``"<name> = <value>; expected ..."``.
+    """
+    try:
+        return _number(name, value, kind, {"lo": lo, "hi": hi, "lo_open": lo_open})
+    except ProblemDefinitionError as exc:
+        raise ProblemDefinitionError(str(exc).removeprefix("option ")) from None
 
 
 def _check(name: str, value: Any, hint: Any, meta: Mapping) -> Any:
@@ -185,8 +218,10 @@ class PartRegistry:
 
     def register(self, name: str, factory: Callable[..., Any], options: type, *,
                  replace: bool = False) -> None:
-        """Register ``factory`` under ``name`` with its options dataclass (a subclass of
-        :class:`Options`); registering a taken name is an error unless ``replace``.
+        """Register ``factory`` under ``name`` with its options dataclass.
+
+        ``options`` is a subclass of :class:`Options`; registering a taken name is an error
+        unless ``replace``.
         """
         if not isinstance(name, str) or not name.isidentifier():
             raise ProblemDefinitionError(f"{self.kind} name {name!r} is not an identifier.")
@@ -200,19 +235,19 @@ class PartRegistry:
         self._parts[name] = (factory, options)
 
     def names(self) -> tuple[str, ...]:
-        """Registered names, sorted."""
+        """Return the registered names, sorted."""
         return tuple(sorted(self._parts))
 
     def factory(self, name: str) -> Callable[..., Any]:
-        """The factory registered under ``name``."""
+        """Return the factory registered under ``name``."""
         return self._lookup(name)[0]
 
     def options(self, name: str) -> type:
-        """The options class registered under ``name``."""
+        """Return the options class registered under ``name``."""
         return self._lookup(name)[1]
 
     def name_of(self, options: Options) -> str:
-        """The registered name whose options class ``options`` is an instance of."""
+        """Return the registered name whose options class ``options`` is an instance of."""
         for name, (_, cls) in self._parts.items():
             if type(options) is cls:
                 return name
@@ -296,9 +331,9 @@ def build(cls: type, values: Mapping[str, Any], base: Any = None, prefix: str = 
                               current, prefix + head + ".")
     try:
         return dataclasses.replace(base, **direct) if base is not None else cls(**direct)
-    except ProblemDefinitionError as exc:
+    except (ProblemDefinitionError, UnknownNameError) as exc:  # name it from the top
         if prefix and str(exc).startswith("option "):
-            raise ProblemDefinitionError("option " + prefix + str(exc)[7:]) from None
+            raise type(exc)("option " + prefix + str(exc)[7:]) from None
         raise
 
 

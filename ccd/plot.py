@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -73,16 +72,9 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 150) -> Path:
     path = Path(path)
     if path.is_dir():
         raise ProblemDefinitionError(f"figure path {str(path)!r} is a folder; expected a file.")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp's 0600 would make the figure private to its writer
+    from ccd.result import atomic_path  # the user's umask, removed on any error
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

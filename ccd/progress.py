@@ -18,7 +18,7 @@ LINE_EVERY_S = 10.0  # s between two lines of a log when progress is slow (a ten
 
 
 def bar(total: int, desc: str, unit: str = "it", stream: TextIO | None = None,
-        force_lines: bool | None = None):
+        force_lines: bool | None = None, disable: bool = False):
     """Return a progress bar with ``update(n)``, ``set_postfix(**values)`` and ``close()``.
 
     Parameters
@@ -34,7 +34,11 @@ def bar(total: int, desc: str, unit: str = "it", stream: TextIO | None = None,
     force_lines : bool, optional
         True: plain lines whatever the stream; False: tqdm whatever the stream; None (default):
         tqdm on a terminal, lines otherwise.
+    disable : bool
+        Show nothing (the bar's methods do nothing).
     """
+    if disable:
+        return _Silent()
     stream = sys.stderr if stream is None else stream
     lines = force_lines if force_lines is not None else not _isatty(stream)
     if lines:
@@ -71,8 +75,12 @@ class LineProgress:
             self._write(now)
 
     def set_postfix(self, **values) -> None:
-        """Values shown at the end of the next line (``best=2.81, feasible=40%``)."""
+        """Set the values shown at the end of the next line (``best=2.81, feasible=40%``)."""
         self.postfix = ", ".join(f"{k}={v}" for k, v in values.items())
+
+    def set_description(self, desc: str) -> None:
+        """Set the label of the next lines."""
+        self.desc = desc
 
     def close(self) -> None:
         """Write the last line (once)."""
@@ -90,3 +98,19 @@ class LineProgress:
             print(text, file=self.stream, flush=True)
         except (BrokenPipeError, ValueError, OSError):  # the log went away: keep running
             pass
+
+
+class _Silent:
+    """A progress bar that shows nothing."""
+
+    def update(self, n: int = 1) -> None:
+        """Do nothing."""
+
+    def set_postfix(self, **values) -> None:
+        """Do nothing."""
+
+    def set_description(self, desc: str) -> None:
+        """Do nothing."""
+
+    def close(self) -> None:
+        """Do nothing."""

@@ -30,7 +30,7 @@ from ccd.errors import CCDError, ProblemDefinitionError, ProblemMismatchError
 from ccd.model.problem import Problem
 from ccd.result import ProblemSummary, Result
 
-__all__ = ["problem_for", "mismatches", "check_dimensions", "HOW_TO_OVERRIDE"]
+__all__ = ["problem_for", "mismatches", "check_dimensions", "check_disturbance", "HOW_TO_OVERRIDE"]
 
 HOW_TO_OVERRIDE = ("pass the problem explicitly (problem=..., CLI --problem/--set) or use the "
                    "file's arrays (stored=True, CLI --stored)")
@@ -68,15 +68,16 @@ def problem_for(result: Result, problem: Problem | None = None, *, stored: bool 
     ProblemDefinitionError
         If the problem cannot be rebuilt (its file or module moved, a problem built by hand).
     """
-    if not isinstance(result, Result):
-        raise ProblemDefinitionError(
-            f"result is a {type(result).__name__}; expected a ccd Result (ccd.load(path)).")
-    if problem is not None:
+    if problem is not None:  # any object with the design's arrays (p, x0, u0, d, policy)
         if not isinstance(problem, Problem):
             raise ProblemDefinitionError(
                 f"problem is a {type(problem).__name__}; expected a ccd Problem or None.")
         check_dimensions(result, problem)
         return problem
+    if not isinstance(getattr(result, "problem", None), ProblemSummary):
+        raise ProblemDefinitionError(
+            f"result is a {type(result).__name__} without a stored problem; expected a ccd "
+            "Result (ccd.load(path)) or problem=... given.")
     rebuilt = _rebuild(result.problem)
     if stored:
         rebuilt = _adopt(rebuilt, result.problem)
@@ -235,8 +236,47 @@ def check_dimensions(result: Result, problem: Problem) -> None:
             raise ProblemMismatchError(
                 f"the design has {have} {what}; the problem {problem.name!r} has "
                 f"{want}{names}: it is another plant or mission.")
-    policy = result.policy
-    if policy is not None and policy.n_steps != problem.n_steps:
+    policy = getattr(result, "policy", None)
+    if policy is not None and getattr(policy, "n_steps", problem.n_steps) != problem.n_steps:
         raise ProblemMismatchError(
             f"the design's {policy.kind} policy covers {policy.n_steps} steps; the problem "
             f"{problem.name!r} has n_steps = {problem.n_steps}.")
+
+
+def check_disturbance(problem: Problem, D, label: str = "disturbance") -> np.ndarray:
+    """Return a disturbance profile as an array, checked against the problem.
+
+    Its shape is (n_steps, n_d), its values finite and inside the disturbances' declared
+    ranges (``Signal.lb``/``ub``: a heat load cannot be negative), as for the problem's own
+    profiles.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        Naming ``label``, the first offending entry (step and signal) and what was expected.
+    """
+    try:
+        arr = np.asarray(D, float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemDefinitionError(
+            f"{label} = {D!r:.80}; expected an array ({problem.n_steps}, {problem.n_d}) of "
+            "numbers.") from exc
+    if arr.shape != (problem.n_steps, problem.n_d):
+        raise ProblemDefinitionError(
+            f"{label} has shape {arr.shape}; expected ({problem.n_steps}, {problem.n_d}) "
+            f"(n_steps, one column per disturbance: {', '.join(problem.names('disturbances'))}).")
+    bad = np.argwhere(~np.isfinite(arr))
+    if bad.size:
+        k, j = (int(i) for i in bad[0])
+        raise ProblemDefinitionError(
+            f"{label}[{k}, {problem.disturbances[j].name}] = {arr[k, j]}; expected finite "
+            "numbers.")
+    lo, hi = problem.lb("disturbances"), problem.ub("disturbances")
+    out = np.argwhere((arr < lo) | (arr > hi))
+    if out.size:
+        k, j = (int(i) for i in out[0])
+        sig = problem.disturbances[j]
+        raise ProblemDefinitionError(
+            f"{label}[{k}, {sig.name}] = {arr[k, j]:.6g} {sig.unit} lies outside the declared "
+            f"range [{sig.lb:g}, {sig.ub:g}] of {sig.name}.")
+    return arr

@@ -26,7 +26,8 @@ from ccd.errors import CCDError, DesignFileError, MissingFileError, ProblemDefin
 from ccd.model.problem import Problem
 
 __all__ = ["Status", "ProblemSummary", "Schedule", "Result", "load", "FORMAT", "FORMAT_VERSION",
-           "core_stats", "CORE_STATS", "atomic_path", "write_text_atomic", "check_locked"]
+           "core_stats", "CORE_STATS", "atomic_path", "write_text_atomic", "check_locked",
+           "check_writable"]
 
 FORMAT = "ccd-design"
 FORMAT_VERSION = 2
@@ -195,6 +196,33 @@ class Result:
         with atomic_path(path, suffix=".tmp") as tmp, h5py.File(tmp, "w") as f:
             _write(f, self)
         return path
+
+
+def check_writable(path: str | os.PathLike, option: str) -> None:
+    """Raise ProblemDefinitionError unless a file can be written at ``path``, naming ``option``.
+
+    Checked before any work, as saving will do it: the folder is created if needed and a
+    temporary file is created in it and removed. An existing file is not touched.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ProblemDefinitionError(f"{option} = {str(path)!r} is a folder; expected a file.")
+    folder = path.parent
+    for above in (folder, *folder.parents):  # the nearest existing ancestor must be a folder
+        if above.exists():
+            if not above.is_dir():
+                raise ProblemDefinitionError(
+                    f"{option} = {str(path)!r}: {str(above)!r} is a file, not a folder.")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise ProblemDefinitionError(
+            f"{option} = {str(path)!r}: cannot write a file in {str(folder)!r} "
+            f"({exc.strerror or exc}).") from exc
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def _umask() -> int:
@@ -401,8 +429,8 @@ def load(path: str | os.PathLike) -> Result:
         except (TypeError, ValueError, OverflowError):
             version = -1
         if version not in READS:
-            raise DesignFileError(f"{str(path)!r} has format_version {raw!r}; this ccd reads "
-                                  f"{READS}.")
+            raise DesignFileError(f"{str(path)!r} has format_version {_show(raw)}; this ccd "
+                                  f"reads {READS}.")
         try:
             return reader.result(version)
         except CCDError:
@@ -411,6 +439,16 @@ def load(path: str | os.PathLike) -> Result:
             first = str(exc).splitlines()[0] if str(exc) else ""
             raise DesignFileError(f"{str(path)!r}: field {reader.where} cannot be read: "
                                   f"{type(exc).__name__}: {first}") from exc
+
+
+def _show(value) -> str:
+    """Return a value as a message shows it (numpy scalars as plain numbers)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bytes):
+        value = value.decode(errors="replace")
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _strings(values) -> tuple[str, ...]:
@@ -442,20 +480,20 @@ class _Reader:
             value = value.decode(errors="replace")
         if kind == "str":
             if not isinstance(value, str | np.str_):
-                raise self.fail(f"= {value!r}", "a string")
+                raise self.fail(f"= {_show(value)}", "a string")
             return str(value)
         if kind in ("float", "int"):
             if isinstance(value, bool | np.bool_) or not isinstance(
                     value, int | float | np.integer | np.floating):
-                raise self.fail(f"= {value!r}", "a number")
+                raise self.fail(f"= {_show(value)}", "a number")
             if kind == "int":
                 if not float(value).is_integer():
-                    raise self.fail(f"= {value!r}", "an integer")
+                    raise self.fail(f"= {_show(value)}", "an integer")
                 return int(value)
             return float(value)
         if kind == "json":
             if not isinstance(value, str | np.str_):
-                raise self.fail(f"= {value!r}", "a JSON text")
+                raise self.fail(f"= {_show(value)}", "a JSON text")
             try:
                 out = json.loads(str(value))
             except json.JSONDecodeError as exc:
@@ -467,14 +505,18 @@ class _Reader:
         if kind == "names":
             arr = np.atleast_1d(np.asarray(value))
             if arr.ndim != 1 or arr.dtype.kind not in "OSU":
-                raise self.fail(f"= {value!r}", "a list of names")
+                raise self.fail(f"= {_show(value)}", "a list of names")
             return _strings(arr)
         raise ValueError(kind)
 
     def node(self, key: str, kind=h5py.Dataset):
-        self.where = "/" + key
-        if key not in self.f:
-            raise DesignFileError(f"{str(self.path)!r}: {self.where} is missing.")
+        parts = key.split("/")
+        for i in range(1, len(parts) + 1):  # name the first missing group on the way
+            self.where = "/" + "/".join(parts[:i])
+            if self.where[1:] not in self.f:
+                raise DesignFileError(f"{str(self.path)!r}: {self.where} is missing.")
+            if i < len(parts) and not isinstance(self.f[self.where[1:]], h5py.Group):
+                raise self.fail("is not a group", "a group")
         obj = self.f[key]
         if not isinstance(obj, kind):
             expected = "a dataset" if kind is h5py.Dataset else "a group"

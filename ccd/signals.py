@@ -8,7 +8,9 @@ and return the best design so far, with status ``interrupted``:
   outside it (an IPOPT solve, the design run, a file being written) runs on, and the method
   checks the request at its next block;
 - a second signal raises KeyboardInterrupt wherever the code is (files being written are still
-  removed whole: ``ccd.result.atomic_path``);
+  removed whole: ``ccd.result.atomic_path``); a signal within ``REPEAT_S`` of the first is the
+  same request (``timeout`` sends SIGTERM to the command and then to its process group, so
+  the command receives it twice at once);
 - in a process forked from the one that installed the handler (a worker of the pool, before
   its initializer resets the handlers), a signal ends the process quietly.
 
@@ -23,6 +25,7 @@ import contextlib
 import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 
 __all__ = ["handled", "interruptible", "requested", "request", "clear", "reinstall",
@@ -30,14 +33,21 @@ __all__ = ["handled", "interruptible", "requested", "request", "clear", "reinsta
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-_state = {"depth": 0, "owner": None, "previous": {}, "received": [], "interruptible": 0}
+REPEAT_S = 0.25  # s: a second signal sooner than this after the first is the same request
+
+_state = {"depth": 0, "owner": None, "previous": {}, "received": [], "interruptible": 0,
+          "first_at": None}
 
 
 def _handler(signum, frame) -> None:
     if os.getpid() != _state["owner"]:  # a forked child that has not reset its handlers yet
         os._exit(128 + signum)
-    _state["received"].append(signal.Signals(signum).name)
-    if _state["interruptible"] > 0 or len(_state["received"]) > 1:
+    now = time.monotonic()
+    repeat = _state["first_at"] is not None and now - _state["first_at"] < REPEAT_S
+    if not repeat:
+        _state["received"].append(signal.Signals(signum).name)
+        _state["first_at"] = _state["first_at"] or now
+    if _state["interruptible"] > 0 or (len(_state["received"]) > 1 and not repeat):
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -53,7 +63,7 @@ def handled() -> Iterator[None]:
     outer = _state["depth"] == 0
     if outer:
         _state["owner"] = os.getpid()
-        _state["received"] = []
+        _state["received"], _state["first_at"] = [], None
         _state["previous"] = {s: signal.getsignal(s) for s in SIGNALS}
         for s in SIGNALS:
             signal.signal(s, _handler)
@@ -106,7 +116,7 @@ def request(name: str = "request") -> None:
 
 def clear() -> None:
     """Forget the stop requests received (the next run starts afresh)."""
-    _state["received"] = []
+    _state["received"], _state["first_at"] = [], None
 
 
 def exit_code(name: str | None) -> int:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import ccd
-from ccd.analysis.adversarial import adversarial, tube_generators
+from ccd.analysis.adversarial import EXCESS_TOL, adversarial, tube_generators
 from ccd.errors import ProblemDefinitionError
 from ccd.methods.evaluation import Evaluator
 from ccd.methods.rccd import RCCDOptions
@@ -23,12 +23,23 @@ def design(problem, options, z):
 
 
 def test_on_a_linear_plant_the_sequences_reach_the_tube_exactly():
-    pr = linear_problem(11, 3, 2, 2, 0.03)
+    # every row kind: states, inputs, rates, a path row that reads the current load, and a
+    # terminal row
+    pr = linear_problem(11, 3, 2, 2, 0.03).replace(
+        path=lambda x, u, d, p: [0.6 + x[0] - 0.5 * u[1] + 0.4 * d[0]], path_names=("flow",),
+        terminal=lambda x, p: [x[1] + 0.5 * x[2]],
+        terminal_rows=(ccd.Signal("end", "-", -0.3, 0.3),))
     r = design(pr, RCCDOptions.of(horizon=3, tube="mission", compile=False),
                np.zeros(pr.n_p + pr.n_x + pr.n_u) + np.r_[0.5, 0, 0, 0, 0, 0])
     rep = adversarial(r, problem=pr)
-    assert rep.n_sequences == 2 * pr.n_x * pr.n_steps
-    # nonlinear = linear here: the replayed extremes are the tube's, and the tube holds
+    assert rep.kinds["state"]["extremes"] == 2 * pr.n_x * pr.n_steps
+    assert set(rep.kinds) == {"state", "input", "rate", "path", "terminal"}
+    assert rep.n_sequences <= sum(v["extremes"] for v in rep.kinds.values())
+    # nonlinear = linear here: the replayed extremes are the tube's, row by row, and the tube
+    # holds
+    assert len(rep.rows) == 2 * (pr.n_x + 2 * pr.n_u) + 1 + 2
+    for key, row in rep.rows.items():
+        assert abs(row["worst"] - row["linear"]) < 1e-9, key
     assert abs(rep.worst - rep.linear_worst) < 1e-9
     assert rep.linear_worst <= 1e-9
     assert rep.excess == {}
@@ -51,7 +62,7 @@ def test_tube_generators_give_the_deployed_linear_deviation():
 
 def test_dual_tank_paper_design_fails_where_its_horizon_tube_stops(rccd_small):
     rep = adversarial(rccd_small)
-    assert rep.n_sequences == 2 * 5 * 100
+    assert rep.kinds["state"]["extremes"] == 2 * 5 * 100
     assert rep.linear_worst > 0 and rep.worst > 0  # robust over the horizon only
     assert all(k.rsplit(" ", 1)[1] in ("lower", "upper") for k in rep.excess)
 
@@ -78,17 +89,24 @@ EARLIER = np.array([5.0, 5.0, 27.006115, 4.6606556, 0.38514831, 0.1, 49.725073, 
 
 def test_calibration_backs_off_by_the_measured_excess_until_the_check_passes(dual_tank):
     z = EARLIER
+    # two rounds: the first backs off T_h, M_r and the input m_f (whose law, before its clip,
+    # leaves m_f >= 0 by 7e-6 kg/s at a tube extreme); the second adds 6e-7 kg/s to m_f's
     r = ccd.solve(dual_tank, method="rccd", tube="mission", lqr_r={"m_f": 100.0},
-                  lqr_q={"T_c": 25.0, "T_r": 25.0}, start=z, max_evals=16, calibrate=1,
+                  lqr_q={"T_c": 25.0, "T_r": 25.0}, start=z, max_evals=16, calibrate=2,
                   calibrate_evals=24, frame=0.01, workers=2)
-    first, last = r.stats["calibration"][0], r.stats["calibration"][-1]
+    first, second = r.stats["calibration"][0], r.stats["calibration"][1]
+    last = r.stats["calibration"][-1]
     assert first["backoff"] == {}
     excess = first["adversarial"]["excess"]
     assert excess.get("T_h upper", 0) > 0.01  # K: tens of millikelvin of linearisation error
+    assert "m_f lower" in excess  # an input row, in kg/s
     for key, value in excess.items():
         name, side = key.rsplit(" ", 1)
-        assert last["backoff"][name][0 if side == "lower" else 1] == pytest.approx(1.25 * value)
-    assert r.stats["calibration_passed"] and last["adversarial"]["worst"] <= 0
+        assert second["backoff"][name][0 if side == "lower" else 1] == pytest.approx(
+            1.25 * value)
+    # passed: nothing above the rounding tolerance (a rate riding its limit is +9e-17)
+    assert r.stats["calibration_passed"] and last["adversarial"]["worst"] <= EXCESS_TOL
+    assert last["adversarial"]["kinds"]["state"]["worst"] <= 0
     assert adversarial(r).worst == pytest.approx(last["adversarial"]["worst"])
     assert ccd.robustness(r, n=200, seed=3).worst <= 1e-3
 

@@ -42,7 +42,7 @@ def test_certify_reports_draws_and_the_adversarial_check(tmp_path, capsys, olccd
     # the open-loop design leaves its bounds under loads inside W: exit status 1
     assert main(["certify", str(path), "--draws", "50"]) == 1
     out = capsys.readouterr().out
-    assert "/50 draws" in out and "1000 worst-case load sequences" in out
+    assert "/50 draws" in out and "(1000 state, 400 input, 400 rate, 100 path extremes)" in out
     assert "T_h lower: out by" in out
 
 

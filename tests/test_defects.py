@@ -65,8 +65,9 @@ def test_the_adversarial_tolerance_filters_rounding_only(msd):
     r = ccd.solve(msd, method="rccd", tube="mission", start="midpoint", max_evals=24,
                   workers=1, calibrate=0)
     everything = ccd.adversarial(r, tol=-np.inf)
-    assert set(everything.excess) == {f"{s.name} {side}" for s in msd.states
-                                      for side in ("lower", "upper")}
+    assert set(everything.excess) == set(everything.rows)  # every bounded row, all kinds
+    assert {k for k, v in everything.rows.items() if v["kind"] == "state"} == {
+        f"{s.name} {side}" for s in msd.states for side in ("lower", "upper")}
     assert ccd.adversarial(r).excess == {k: v for k, v in everything.excess.items()
                                           if v > 1e-9 * 0.1}  # q's range is 0.1 m
 

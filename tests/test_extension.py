@@ -72,7 +72,7 @@ def test_a_new_controller_runs_through_rccd_and_is_certified(msd):
                    (("nominal", nominal), ("robust", robust))}
     assert certificate["nominal"].share_violating > 0.1
     assert certificate["robust"].share_violating == 0
-    assert ccd.adversarial(nominal).worst > 0 >= ccd.adversarial(robust).worst
+    assert ccd.adversarial(nominal).excess and not ccd.adversarial(robust).excess
 
 
 def test_a_new_search_runs_through_rccd(msd):

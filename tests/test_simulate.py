@@ -95,11 +95,11 @@ def test_reproduce_end_to_end_small(tmp_path):
     header, rows = markdown_table((tmp_path / "table1.md").read_text())
     assert header[:4] == ["Design variable", "Units", "Lower", "Upper"]
     assert len(header) == 4 + 3 + 2  # our three designs, then the paper's two columns
-    assert header.count("OL CCD") == 1 and header.count("OL CCD (paper)") == 1
+    assert header.count("OL CCD") == 1 and header.count("OL CCD (Table 1)") == 1
     assert header.count("rCCD certified") == 1
     assert all(len(r) == len(header) for r in rows)
     j_star = next(r for r in rows if r[0] == "J*")
-    assert j_star[header.index("OL CCD (paper)")] == "2.81"
+    assert j_star[header.index("OL CCD (Table 1)")] == "2.81"
     ours = float(j_star[header.index("OL CCD")])
     assert abs(ours - 2.81) <= 0.01, ours
     assert abs(ours - summary["designs"]["olccd"]["objective_kg"]) <= 5e-5 + 1e-12  # 4 dp

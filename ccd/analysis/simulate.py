@@ -2,8 +2,10 @@
 
 A design runs its deployed policy (``ccd.control.policy``): an OL CCD design replays its input
 sequence (open loop); an rCCD design runs its schedule u_k = clip(c_k + K_k (x_k - x_e_k) +
-u_e_k, u_lb, u_ub) (Alg. 1, line 17) with the measured state x_k. Violations are reported per bound, scaled by the bound's range (for rates:
-by 2 du_max; for path constraints: by the sum of the input ranges).
+u_e_k, u_lb, u_ub) (Alg. 1, line 17) with the measured state x_k. Violations are reported per
+row and side, named and scaled as in ``ccd.robustness``: by the row's range (for rates: by
+2 du_max; for path rows: by the sum of the input ranges); the input rows read the law before
+its clip.
 """
 
 from __future__ import annotations
@@ -12,19 +14,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccd.errors import ProblemDefinitionError
-from ccd.control.scaling import signal_ranges
-from ccd.model.plant import one_step_map, path_bounds, path_function, path_labels
+from ccd.model.plant import one_step_map
 from ccd.model.problem import Problem
 from ccd.result import Result
 
 __all__ = ["simulate", "Simulation", "ConstraintReport", "problem_of", "disturbance_of"]
 
 
-def problem_of(result: Result) -> Problem:
-    """Rebuild the problem a result was computed for (registry name and stored overrides)."""
-    from ccd import problems
-    return problems.get(result.problem.source or result.problem.name, **result.problem.options)
+def problem_of(result: Result, problem: Problem | None = None, stored: bool = False) -> Problem:
+    """Return the problem a result was computed for, rebuilt and checked against its file.
+
+    ``ccd.rebuild.problem_for``: a mismatch with the stored arrays is an error naming the
+    field, unless ``problem`` is given (used as it is) or ``stored`` (the file's arrays).
+    """
+    from ccd.rebuild import problem_for
+    return problem_for(result, problem, stored=stored)
 
 
 def disturbance_of(problem: Problem, result: Result, disturbance) -> tuple[np.ndarray, str]:
@@ -33,14 +37,8 @@ def disturbance_of(problem: Problem, result: Result, disturbance) -> tuple[np.nd
         return np.asarray(result.d, float), "design profile"
     if isinstance(disturbance, str):
         return np.asarray(problem.profile(disturbance), float), disturbance
-    D = np.asarray(disturbance, float)
-    if D.shape != (problem.n_steps, problem.n_d):
-        raise ProblemDefinitionError(
-            f"disturbance has shape {D.shape}; expected ({problem.n_steps}, {problem.n_d})."
-        )
-    if not np.all(np.isfinite(D)):
-        raise ProblemDefinitionError("disturbance holds non-finite values.")
-    return D, "given array"
+    from ccd.rebuild import check_disturbance  # shape, finite, the declared ranges
+    return check_disturbance(problem, disturbance, "disturbance"), "given array"
 
 
 @dataclass(frozen=True)
@@ -48,7 +46,8 @@ class ConstraintReport:
     """Largest scaled violation of every bound, and the steps where the bound is violated.
 
     ``rows`` holds (constraint, kind, largest violation, steps) with kind one of
-    ``state``, ``input``, ``rate``, ``path``; a violation <= 0 means the bound holds.
+    ``state``, ``input``, ``rate``, ``path``, ``algebraic``, ``terminal``; a violation <= 0
+    means the bound holds.
     """
 
     rows: tuple[tuple[str, str, float, tuple[int, ...]], ...]
@@ -99,47 +98,29 @@ def _ranges(steps: tuple[int, ...]) -> str:
 
 
 def constraint_report(problem: Problem, x: np.ndarray, u: np.ndarray, u0: np.ndarray,
-                      d: np.ndarray, p: np.ndarray, tol: float = 1e-6) -> ConstraintReport:
-    """Report every bound along a trajectory (x: n+1 x n_x, u: n x n_u)."""
-    rows = []
-    x_lb, x_ub = problem.lb("states"), problem.ub("states")
-    rng = np.where(np.isfinite(x_ub - x_lb), x_ub - x_lb, 1.0)
-    for j, s in enumerate(problem.states):
-        for side, viol in (("lower", (x_lb[j] - x[1:, j]) / rng[j]),
-                           ("upper", (x[1:, j] - x_ub[j]) / rng[j])):
-            if np.isfinite(x_lb[j] if side == "lower" else x_ub[j]):
-                rows.append((f"{s.name} {side}", "state", float(np.max(viol)),
-                             tuple(int(k) + 1 for k in np.flatnonzero(viol > tol))))
-    u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
-    u_rng = np.where(np.isfinite(u_ub - u_lb), u_ub - u_lb, 1.0)
-    du = np.diff(np.vstack([u0, u]), axis=0)
-    for j, s in enumerate(problem.inputs):
-        for side, viol in (("lower", (u_lb[j] - u[:, j]) / u_rng[j]),
-                           ("upper", (u[:, j] - u_ub[j]) / u_rng[j])):
-            rows.append((f"{s.name} {side}", "input", float(np.max(viol)),
-                         tuple(int(k) for k in np.flatnonzero(viol > tol))))
-        if np.isfinite(s.rate):
-            viol = (np.abs(du[:, j]) - s.rate) / (2 * s.rate)
-            rows.append((f"{s.name} rate", "rate", float(np.max(viol)),
-                         tuple(int(k) for k in np.flatnonzero(viol > tol))))
-    labels = path_labels(problem)
-    if labels:
-        h = np.array(path_function(problem).map(problem.n_steps)(
-            x[:-1].T, u.T, d.T, np.repeat(p.reshape(-1, 1), problem.n_steps, 1))).T
-        h_lb, h_ub = path_bounds(problem)
-        scale = np.concatenate([np.full(problem.n_path, float(np.sum(u_rng))),
-                                signal_ranges(h_lb[problem.n_path:], h_ub[problem.n_path:])])
-        for j, name in enumerate(labels):
-            for side, viol in (("lower", (h_lb[j] - h[:, j]) / scale[j]),
-                               ("upper", (h[:, j] - h_ub[j]) / scale[j])):
-                bound = h_lb[j] if side == "lower" else h_ub[j]
-                if not np.isfinite(bound):
-                    continue
-                label = name[5:] if j < problem.n_path else f"{name} {side}"
-                rows.append((label, "path" if j < problem.n_path else "algebraic",
-                             float(np.max(viol)),
-                             tuple(int(k) for k in np.flatnonzero(viol > tol))))
-    return ConstraintReport(rows=tuple(rows), tol=tol)
+                      d: np.ndarray, p: np.ndarray, tol: float = 1e-6,
+                      u_raw: np.ndarray | None = None) -> ConstraintReport:
+    """Report every bounded constraint row along a trajectory (x: n+1 x n_x, u: n x n_u).
+
+    Rows are named and scaled as in ``ccd.robustness`` (``ccd.analysis.robustness``):
+    ``"T_h upper"`` (kind ``state``), ``"m_f lower"`` (``input``: the law before its clip,
+    ``u_raw``, default ``u``), ``"rate m_f upper"`` (``rate``, on the applied inputs with
+    u_{-1} = u0), ``"path loop_flow lower"`` (``path``), an algebraic state's ``"T_m lower"``
+    (``algebraic``) and ``"terminal NAME upper"`` (``terminal``, at step n).
+    """
+    from ccd.analysis.robustness import ConstraintRows
+    rows = ConstraintRows(problem)
+    u = np.asarray(u, float)
+    u_raw = u if u_raw is None else np.asarray(u_raw, float)
+    values = rows.values(np.asarray(x, float)[None], u[None], u_raw[None],
+                         np.asarray(d, float)[None], p, u0)
+    out = []
+    for b, pair in zip(rows.blocks, rows.excess(values), strict=True):
+        for j, s, key in b.keys():
+            viol = pair[s][0, :, j] / b.scale[j]
+            out.append((key, b.kind, float(np.max(viol)),
+                        tuple(int(k) for k in b.steps[np.flatnonzero(viol > tol)])))
+    return ConstraintReport(rows=tuple(out), tol=tol)
 
 
 @dataclass(frozen=True)
@@ -174,7 +155,7 @@ def simulate(result: Result, disturbance=None, integrator: str = "cvodes",
     -------
     Simulation
     """
-    problem = problem or problem_of(result)
+    problem = problem_of(result, problem)
     D, label = disturbance_of(problem, result, disturbance)
     F = one_step_map(problem, integrator)
     n = problem.n_steps
@@ -184,8 +165,11 @@ def simulate(result: Result, disturbance=None, integrator: str = "cvodes",
     u_lb, u_ub = problem.lb("inputs"), problem.ub("inputs")
     from ccd.analysis.robustness import deployed_policy
     policy = deployed_policy(result)
+    from ccd.analysis.robustness import raw_inputs
+    u_raw = np.empty_like(u)
     for k in range(n):
         u[k] = policy.inputs(k, x[k], u_lb, u_ub)
+        u_raw[k] = raw_inputs(policy, k, x[k])
         x[k + 1] = np.array(F(x[k], u[k], D[k], result.p)).ravel()
-    report = constraint_report(problem, x, u, result.u0, D, result.p)
+    report = constraint_report(problem, x, u, result.u0, D, result.p, u_raw=u_raw)
     return Simulation(t=problem.t, x=x, u=u, d=D, profile=label, report=report)

@@ -74,6 +74,10 @@ class AffineSchedule:
         u = self.c[k] + (np.asarray(x) - self.x_e[k]) @ self.K[k].T + self.u_e[k]
         return np.clip(u, u_lb, u_ub)
 
+    def raw_inputs(self, k: int, x: np.ndarray) -> np.ndarray:
+        """Return the law at step k before its clip to the input bounds (x: (n_x,) or (n, n_x))."""
+        return self.c[k] + (np.asarray(x) - self.x_e[k]) @ self.K[k].T + self.u_e[k]
+
     def input(self, k: int, x: np.ndarray, u_lb: np.ndarray, u_ub: np.ndarray) -> np.ndarray:
         """One state's input (the name of earlier versions)."""
         return self.inputs(k, x, u_lb, u_ub)
@@ -106,6 +110,11 @@ class OpenLoop:
         x = np.asarray(x)
         u = np.clip(self.u[k], u_lb, u_ub)
         return np.broadcast_to(u, (*x.shape[:-1], u.size)).copy()
+
+    def raw_inputs(self, k: int, x: np.ndarray) -> np.ndarray:
+        """Return u_k as planned, before the clip to the input bounds, shaped like the states."""
+        x = np.asarray(x)
+        return np.broadcast_to(self.u[k], (*x.shape[:-1], self.u.shape[1])).copy()
 
     def deviation_map(self, k, lin_fn, x_nom, u_nom, d, p):
         """Phi_k = A_k at the design run (no feedback)."""

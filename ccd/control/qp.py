@@ -88,7 +88,10 @@ class RobustQP:
         for v in inputs:
             sym_in.append(ca.reshape(flat_in[offset:offset + v.numel()], v.size1(), v.size2()))
             offset += v.numel()
-        outs = ca.Function("rmpc_rows", inputs, [ca.vec(ca.densify(A)), lba, uba, lba - uba])(*sym_in)
+        # the QP reads A, lba and max(uba, lba) straight from this output (an empty band,
+        # lba > uba, is reported through the gap; the QP stays well-posed)
+        outs = ca.Function("rmpc_rows", inputs, [ca.vec(ca.densify(A)), lba, ca.fmax(uba, lba),
+                                                 lba - uba])(*sym_in)
         rows_fn = ca.Function("rmpc_rows_flat", [flat_in], [ca.vertcat(*outs)]).expand()
         if compile:
             from ccd.compile import compiled
@@ -113,7 +116,10 @@ class RobustQP:
         carried in the controller state, makes a mission's result depend on that mission
         alone (and costs about 0.1 ms).
         """
-        return QPSolver(self.H, self.n_rows) if self.with_qp else None
+        if not self.with_qp:
+            return None
+        out = self._fn.output
+        return QPSolver(self.H, self.n_rows, *(out[sl] for sl in self._out[:3]))
 
     def tighten(self, args: list, n_active: int, terminal_step: int, row_lb: np.ndarray,
                 row_ub: np.ndarray, t_margin: np.ndarray, t_shift: np.ndarray
@@ -123,8 +129,8 @@ class RobustQP:
         for a, sl in zip((*args, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift),
                          self._in, strict=True):
             z[sl] = np.ravel(a, order="F")
-        flat = self._fn.run()
-        A, lba, uba, gap = (flat[sl] for sl in self._out)
+        self._fn.trigger()
+        A, lba, uba, gap = (self._fn.output[sl] for sl in self._out)
         return A.reshape((self.n_rows, self.n_var), order="F"), lba, uba, gap
 
     def row_maps(self, args: list) -> tuple[np.ndarray, ...]:
@@ -175,7 +181,8 @@ class QPSolver:
     mission by :meth:`RobustQP.new_solver`.
     """
 
-    def __init__(self, H: np.ndarray, n_rows: int) -> None:
+    def __init__(self, H: np.ndarray, n_rows: int, a: np.ndarray | None = None,
+                 lba: np.ndarray | None = None, uba: np.ndarray | None = None) -> None:
         n_var = H.shape[0]
         with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
             self.fn = ca.conic("rmpc", "qpoases", {
@@ -183,9 +190,13 @@ class QPSolver:
                 {"printLevel": "none", "error_on_fail": False, "hessian_type": "posdef",
                  "sparse": False, "nWSR": 20 * (n_var + n_rows)})
             self._buf, self._trigger = self.fn.buffer()
+        # a, lba, uba: views of the rows function's output buffer when given (no copy)
+        self.bound = a is not None
         self.arrays = {
             "h": np.asarray(H, float).ravel(order="F").copy(), "g": np.zeros(n_var),
-            "a": np.zeros(n_rows * n_var), "lba": np.zeros(n_rows), "uba": np.zeros(n_rows),
+            "a": np.zeros(n_rows * n_var) if a is None else a,
+            "lba": np.zeros(n_rows) if lba is None else lba,
+            "uba": np.zeros(n_rows) if uba is None else uba,
             "lbx": np.full(n_var, -np.inf), "ubx": np.full(n_var, np.inf),
             "x0": np.zeros(n_var), "lam_x0": np.zeros(n_var), "lam_a0": np.zeros(n_rows)}
         for name, arr in self.arrays.items():
@@ -193,11 +204,17 @@ class QPSolver:
         self.x = np.zeros(n_var)
         self._buf.set_res(self.fn.index_out("x"), memoryview(self.x))
 
-    def solve(self, A: np.ndarray, lba: np.ndarray, uba: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Min C'HC/2 s.t. lba <= A C <= uba (uba raised to lba where the band is empty)."""
-        self.arrays["a"][:] = A.ravel(order="F")
-        self.arrays["lba"][:] = lba
-        self.arrays["uba"][:] = np.maximum(uba, lba)
+    def solve(self, A: np.ndarray | None = None, lba: np.ndarray | None = None,
+              uba: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+        """Solve min C'HC/2 s.t. lba <= A C <= uba (uba raised to lba where the band is empty).
+
+        Bound to a rows function's output (``RobustQP.new_solver``), it reads the rows where
+        they are and takes no arguments.
+        """
+        if A is not None:
+            self.arrays["a"][:] = A.ravel(order="F")
+            self.arrays["lba"][:] = lba
+            self.arrays["uba"][:] = np.maximum(uba, lba)
         self._trigger()
         return self.x.copy(), self._buf.stats()
 

@@ -303,7 +303,7 @@ class RobustMPC:
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
         if self._nlp is None:
-            C, stats = state.qp.solve(A, lba, uba)
+            C, stats = state.qp.solve() if state.qp.bound else state.qp.solve(A, lba, uba)
             status = str(stats.get("return_status", ""))
             if not stats.get("success", False):  # diagnose on the slow path
                 why = self._diagnose(args, n_active, t_margin, t_shift, status, terminal_step)

@@ -87,7 +87,8 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
     method : str
         ``"olccd"`` (open-loop CCD, Eq. 6) or ``"rccd"`` (robust CCD, Alg. 1).
     **options
-        Method options, validated before any work starts: plain names (``max_evals=500``),
+        Method options, validated before any work starts (by type and range, then against
+        the problem with the options' ``check_problem``): plain names (``max_evals=500``),
         dotted names into nested groups (``**{"controller.horizon": 12}``) or a group as a
         whole (``controller={"horizon": 12}``). See ``ccd.methods.olccd.OLCCDOptions``,
         ``ccd.methods.rccd.RCCDOptions``.
@@ -97,6 +98,14 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
     Result
         Status, design, trajectory and deployed policy. Non-convergence returns a result
         with its status and a warning; ``on_failure="raise"`` raises ``SolverFailure``.
+
+    Raises
+    ------
+    UnknownNameError
+        For an unknown method, option, problem or profile (with the nearest name).
+    ProblemDefinitionError
+        For an option of the wrong type, out of range or not fitting the problem (a horizon
+        longer than the mission, a weight naming no signal).
     """
     from ccd import problems as registry
 
@@ -108,6 +117,9 @@ def solve(problem: Problem | str, method: str = "rccd", **options: Any):
             f"problem = {problem!r}; expected a ccd.Problem or a registered name "
             f"({', '.join(registry.names())})."
         )
+    check_problem = getattr(opts, "check_problem", None)
+    if check_problem is not None:  # the options' checks that need the problem, before work
+        check_problem(problem)
     return _METHODS[method].run(problem, opts)
 
 

@@ -27,6 +27,9 @@ from ccd.model.problem import Problem
 __all__ = ["Evaluation", "Evaluator", "decision_bounds", "previews", "ALG_TOL"]
 
 ALG_TOL = 1e-9  # largest residual of the algebraic equations accepted at a sample (their units)
+# largest path-row violation of the nominal run accepted, in units of the row's scale: the QP's
+# own check tolerance (RMPCOptions.check_tol), within which a linear row holds by construction
+PATH_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -93,6 +96,17 @@ class Evaluator:
         self.x_lb, self.x_ub = problem.lb("states"), problem.ub("states")
         self.x_range = signal_ranges(self.x_lb, self.x_ub)
         self.costs = Costs(problem)
+        self._path = None
+        if problem.n_path + problem.n_z:
+            from ccd.control.scaling import signal_ranges as _ranges
+            from ccd.model.plant import path_bounds, path_labels
+            self._path = Packed(self.plant.path, compile=self.F_step.compiled)
+            self._h_lb, self._h_ub = path_bounds(problem)
+            u_range = _ranges(problem.lb("inputs"), problem.ub("inputs"))
+            self._h_scale = np.concatenate([  # as ccd.control.rows scales them
+                np.full(problem.n_path, max(float(np.sum(u_range)), 1e-12)),
+                _ranges(problem.lb("algebraic"), problem.ub("algebraic"))])
+            self._h_labels = path_labels(problem)
         self._Z = (Packed(self.plant.Z, compile=self.F_step.compiled) if problem.n_z
                    else None)
         self._vertices = None
@@ -137,6 +151,14 @@ class Evaluator:
             out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
             if not out.feasible:
                 return stop(k, (n - k) / n, out.reason)
+            if self._path is not None:  # the path rows (and algebraic bounds) of the run
+                h = self._path(x, out.u, self.D[k], p)[0].ravel()
+                over = np.maximum(self._h_lb - h, h - self._h_ub) / self._h_scale
+                if not np.all(np.isfinite(h)) or np.max(over) > PATH_TOL:
+                    j = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
+                    v = float(over[j]) if np.isfinite(over[j]) else 1.0
+                    return stop(k, (n - k) / n + v, f"the nonlinear run's {self._h_labels[j]} "
+                                f"at step {k} is out by {v:.3g} of its scale")
             x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
             over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
             excess = np.max(over / self.x_range)

@@ -21,16 +21,20 @@ Constraint handed to the search:
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import json
 import logging
+import os
 import time
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+from ccd import progress, signals
 from ccd.control.protocol import CONTROLLERS, ControllerOptions
 from ccd.control.rmpc import RMPCOptions, resolve_compile
-from ccd.errors import ProblemDefinitionError
+from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.methods import finish, register_method, warn_user
 from ccd.methods.blackbox import BlockEvaluator, Pool, default_workers, safe_evaluate
 from ccd.methods.evaluation import Evaluator, decision_bounds
@@ -42,6 +46,8 @@ from ccd.search import SEARCHES, SearchOptions, SearchOutcome
 from ccd.search.nomad import NomadOptions
 
 log = logging.getLogger("ccd")
+
+MAX_WORKERS = 256  # processes: more than any machine here has cores (a typo guard: 10**6 forks)
 
 __all__ = ["RCCDOptions", "run"]
 
@@ -89,16 +95,30 @@ class RCCDOptions(Options):
     calibrate_safety : float
         Factor (>= 1) on the measured excess when it is added to the back-off.
     progress : bool
-        Show a progress bar (tqdm) with the best objective and the feasible share.
+        Show progress with the best objective and the feasible share: a tqdm bar on a
+        terminal, one line per tenth of the budget (or every 10 s) in a log
+        (``ccd.progress``).
     on_failure : {"warn", "raise"}
         No feasible design found: return the result with its status and warn, or raise.
+    checkpoint : str, optional
+        File to write the search state to (every evaluation, in order; JSON, written whole
+        or not at all every ``checkpoint_every`` evaluations and when the run stops for any
+        reason; ``ccd.checkpoint``). An existing file is refused unless it is also
+        ``resume``'s.
+    checkpoint_every : int
+        Evaluations between two writes of the checkpoint.
+    resume : str, optional
+        A checkpoint of an earlier run of the same problem and options (the budgets, workers
+        and progress may differ): its evaluations are replayed, not evaluated again, and the
+        run continues to the result an uninterrupted run gives for the same seed. Unless
+        ``checkpoint`` names another file, the run goes on checkpointing into this one.
     """
 
     controller: ControllerOptions = option(default_factory=RMPCOptions)
     search: SearchOptions = option(default_factory=NomadOptions)
     discretisation: Discretisation = option(default_factory=Discretisation)
     constraint: Literal["graded", "binary"] = "graded"
-    workers: int | None = option(None, lo=1)
+    workers: int | None = option(None, lo=1, hi=MAX_WORKERS)
     start: Any = "olccd"
     verify: bool = False
     calibrate: int | None = option(None, lo=0)
@@ -106,27 +126,101 @@ class RCCDOptions(Options):
     calibrate_safety: float = option(1.25, lo=1.0)
     progress: bool = False
     on_failure: Literal["warn", "raise"] = "warn"
+    checkpoint: str | os.PathLike | None = None
+    checkpoint_every: int = option(50, lo=1)
+    resume: str | os.PathLike | None = None
 
     PARTS: ClassVar[dict] = {"controller": CONTROLLERS, "search": SEARCHES}
     ALIASES: ClassVar[dict[str, str]] = {
         **{name: f"controller.{name}" for name in (
             "horizon", "tube", "solver", "bryson", "lqr_q", "lqr_r", "cost_r", "curvature",
-            "backoff", "compile", "check_tol")},
+            "backoff", "compile", "check_tol", "linearization")},
         "max_evals": "search.max_evals", "seed": "search.seed",
         "block_size": "search.block_size", "frame": "search.frame",
         "min_frame": "search.min_frame", "nomad": "search.params",
         "integrator": "discretisation.method", "substeps": "discretisation.substeps"}
 
     def check(self) -> None:
-        """Start, and the calibration's need for a back-off option."""
+        """Start, the calibration's need for a back-off option, the checkpoint's paths."""
         if isinstance(self.start, str) and self.start not in ("olccd", "midpoint"):
+            close = difflib.get_close_matches(self.start, ["olccd", "midpoint"], n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ProblemDefinitionError(
+                f"option start = {self.start!r}; expected 'olccd', 'midpoint', a Result or an "
+                f"array.{hint}")
+        if isinstance(self.start, bool) or not isinstance(
+                self.start, str | Result | list | tuple | np.ndarray):
             raise ProblemDefinitionError(
                 f"option start = {self.start!r}; expected 'olccd', 'midpoint', a Result or an "
                 "array.")
+        if self.constraint == "binary" and self.search.max_evals < 3:
+            raise ProblemDefinitionError(
+                f"option search.max_evals = {self.search.max_evals} with constraint = "
+                "'binary'; expected an int >= 3 (the start's check, a phase one and the "
+                "search each take one evaluation at least).")
+        for name in ("checkpoint", "resume"):  # paths kept as strings (JSON, messages)
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, os.fspath(value))
+                if not getattr(self, name):
+                    raise ProblemDefinitionError(f"option {name} = ''; expected a file name.")
         if self.calibrate and not hasattr(self.controller, "backoff"):
             raise ProblemDefinitionError(
                 f"option calibrate = {self.calibrate}; the controller "
                 f"{CONTROLLERS.name_of(self.controller)!r} has no backoff option to calibrate.")
+
+    def check_problem(self, problem: Problem) -> None:
+        """Check what needs the problem, before any work (``ccd.solve`` calls it).
+
+        The horizon is at most the mission (a longer one only builds larger rows: 500 steps
+        on a 100-step mission grew past 11 GB), every weight and back-off names a signal of
+        its group, a start vector or Result has the problem's sizes, and the checkpoint's
+        files can be written and read.
+        """
+        c, label = self.controller, "option controller."
+        horizon = getattr(c, "horizon", None)
+        if isinstance(horizon, int) and horizon > problem.n_steps:
+            raise ProblemDefinitionError(
+                f"{label}horizon = {horizon}; expected an int <= n_steps = {problem.n_steps} "
+                f"of problem {problem.name!r} (the horizon cannot exceed the mission).")
+        for name, group in (("lqr_q", "states"), ("lqr_r", "inputs"), ("cost_r", "inputs"),
+                            ("backoff", "states")):
+            names = problem.names(group)
+            for key in dict(getattr(c, name, None) or {}):
+                if key not in names:
+                    raise unknown_name(f"{group[:-1]} in option controller.{name}:", key, names)
+        if hasattr(c, "check_problem"):
+            c.check_problem(problem)
+        lb, _ = decision_bounds(problem)
+        if isinstance(self.start, Result):
+            r = self.start
+            for what, arr, n in (("p", r.p, problem.n_p), ("x0", r.x0, problem.n_x),
+                                 ("u0", r.u0, problem.n_u)):
+                if np.size(arr) != n:
+                    raise ProblemDefinitionError(
+                        f"option start: the {r.method} result has {np.size(arr)} values of "
+                        f"{what}; expected {n} for problem {problem.name!r}.")
+        elif not isinstance(self.start, str):
+            try:
+                z = np.asarray(self.start, float).reshape(-1)
+            except (TypeError, ValueError):
+                z = np.full(0, np.nan)
+            if z.size != lb.size or not np.all(np.isfinite(z)):
+                raise ProblemDefinitionError(
+                    f"option start has {z.size} values; expected {lb.size} finite numbers "
+                    "(p, x0, u0).")
+        from ccd.result import check_writable
+        target = self.checkpoint or self.resume
+        if self.resume is not None and not os.path.isfile(self.resume):
+            from ccd.errors import MissingFileError
+            raise MissingFileError(f"option resume = {self.resume!r}: no such checkpoint file.")
+        if self.checkpoint is not None and os.path.exists(self.checkpoint) and (
+                self.resume is None or not os.path.samefile(self.checkpoint, self.resume)):
+            raise ProblemDefinitionError(
+                f"option checkpoint = {self.checkpoint!r} exists; pass resume = "
+                f"{self.checkpoint!r} to continue that run, or remove the file.")
+        if target is not None:
+            check_writable(target, "option checkpoint")
 
     @property
     def calibrate_rounds(self) -> int:
@@ -136,7 +230,7 @@ class RCCDOptions(Options):
         return 3 if getattr(self.controller, "tube", "horizon") == "mission" else 0
 
     def effective(self) -> dict:
-        """The options as run (defaults that depend on others or on the machine resolved)."""
+        """Return the options as run (defaults that depend on others or the machine resolved)."""
         out = as_dict(self)
         out["calibrate"] = self.calibrate_rounds
         if "compile" in out["controller"]:
@@ -170,21 +264,63 @@ def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
     return np.clip(z, lb, ub), f"OL CCD design (J = {ol.objective:.4f})"
 
 
+_JOURNALS: list = []  # the checkpoint journal of the run in progress (read by _search)
+
+
 def run(problem: Problem, options: RCCDOptions) -> Result:
-    """Solve rCCD (see the module docstring), with the back-off calibration if asked."""
+    """Solve rCCD (see the module docstring), with the back-off calibration if asked.
+
+    SIGINT and SIGTERM stop the run at its next safe point with the best design so far,
+    status ``interrupted`` (``ccd.signals``); with ``checkpoint`` the evaluations are written
+    as they come, and ``resume`` replays an earlier run's (``ccd.checkpoint``).
+    """
     t0 = time.perf_counter()
-    result = _search(problem, options)
-    if options.calibrate_rounds == 0 or not result.status.ok \
-            or result.status is Status.INTERRUPTED:
-        return finish(result, options.on_failure, "rccd")
-    return finish(_calibrate(problem, options, result, t0), options.on_failure, "rccd")
+    options.check_problem(problem)
+    journal = _journal(problem, options)
+    _JOURNALS.append(journal)
+    try:
+        with signals.handled():
+            result = _search(problem, options)
+            if options.calibrate_rounds and result.status.ok \
+                    and result.status is not Status.INTERRUPTED:
+                result = _calibrate(problem, options, result, t0)
+            stopped_by = signals.requested()
+    finally:
+        _JOURNALS.pop()
+        if journal is not None:
+            journal.flush()
+    extra = {}
+    if result.status is Status.INTERRUPTED and stopped_by:
+        extra["interrupted_by"] = stopped_by
+    if journal is not None:
+        extra["checkpoint"] = {
+            "file": None if journal.path is None else str(journal.path),
+            "resumed_from": options.resume,
+            "replayed": sum(s.replayed for s in journal.segments),
+            "evaluations": sum(len(s.entries()) for s in journal.segments)}
+    if extra:
+        result = dataclasses.replace(result, stats={**result.stats, **extra})
+    return finish(result, options.on_failure, "rccd")
+
+
+def _journal(problem: Problem, options: RCCDOptions):
+    """Return the run's checkpoint journal (None without ``checkpoint`` or ``resume``)."""
+    if options.checkpoint is None and options.resume is None:
+        return None
+    from ccd.checkpoint import IGNORED_OPTIONS, Journal, problem_digest, search_options
+    compared = {k: v for k, v in search_options(options.effective()).items()
+                if k not in (*IGNORED_OPTIONS, "controller.compile")}
+    header = {"problem": problem.name, "problem_digest": problem_digest(problem),
+              "options": json.loads(json.dumps(compared, default=str))}
+    replay = Journal.read(options.resume, header) if options.resume is not None else None
+    return Journal(options.checkpoint or options.resume, options.checkpoint_every, header,
+                   replay)
 
 
 def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float) -> Result:
     """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
     from ccd.analysis.adversarial import adversarial
-    lo, hi = options.controller.backoff_arrays(problem)
-    names = problem.names("states")
+    backoff = {k: list(v) for k, v in options.controller.backoffs(problem).items()}
     budget = options.calibrate_evals or max(options.search.max_evals // 2, 1)
     rounds, evals = [], 0
     for rnd in range(options.calibrate_rounds + 1):
@@ -193,21 +329,19 @@ def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float
         check = None if interrupted else adversarial(
             result, problem, integrator=options.discretisation)
         rounds.append({"round": rnd, "objective": result.objective,
-                       "backoff": {n: [float(lo[j]), float(hi[j])] for j, n in enumerate(names)
-                                   if lo[j] or hi[j]},
+                       "backoff": {k: [float(v[0]), float(v[1])] for k, v in backoff.items()},
                        "adversarial": None if check is None else check.summary()})
         if check is None or not check.excess or rnd == options.calibrate_rounds:
             break
         log.info("rccd calibration round %d: J = %.6g, adversarial worst %.3g of a range",
                  rnd, result.objective, check.worst)
-        for key, excess in check.excess.items():
-            name, side = key.rsplit(" ", 1)
-            arr = lo if side == "lower" else hi
-            arr[names.index(name)] += options.calibrate_safety * min(excess, 1e300)
-        backoff = {n: (float(lo[j]), float(hi[j])) for j, n in enumerate(names)
-                   if lo[j] or hi[j]}
+        for key, excess in check.excess.items():  # "GROUP lower" / "GROUP upper", row units
+            group, side = key.rsplit(" ", 1)
+            pair = backoff.setdefault(group, [0.0, 0.0])
+            pair[0 if side == "lower" else 1] += options.calibrate_safety * min(excess, 1e300)
         nxt = _search(problem, dataclasses.replace(
-            options, controller=dataclasses.replace(options.controller, backoff=backoff),
+            options, controller=dataclasses.replace(
+                options.controller, backoff={k: tuple(v) for k, v in backoff.items()}),
             search=dataclasses.replace(options.search, max_evals=budget), start=result,
             calibrate=0), label=f"rccd back-off round {rnd + 1}")
         if not nxt.status.ok:  # keep the last design that the search could hold
@@ -251,24 +385,28 @@ def _search(problem: Problem, options: RCCDOptions, label: str = "rccd") -> Resu
     # identical whichever process runs them.
     limits = threadpool_limits(1)
     pool = Pool(workers, Evaluator, (problem, options), evaluator)
-    bar = None
-    if options.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=so.max_evals, desc=label, unit="eval", leave=True)
+    journal = _JOURNALS[-1] if _JOURNALS else None
+    bar = progress.bar(so.max_evals, label, "eval") if options.progress else None
     try:
         binary = options.constraint == "binary"
         phase_evals, budget = 0, so.max_evals
+        if binary:
+            # the start's own check is an evaluation of the budget (max_evals is exact)
+            phase_evals, budget = 1, budget - 1
+            stats["start_check_evals"] = 1
         if binary and safe_evaluate(evaluator, z0)[1] > 0:
             # phase one: from the start, minimise the graded violation until it reaches 0
-            first = BlockEvaluator(pool, z0, free, budget=max(budget // 3, 1), bar=bar)
+            first = BlockEvaluator(pool, z0, free, budget=max(budget // 3, 1), bar=bar,
+                                   journal=journal and journal.segment(f"{label} phase one"))
             outcome = _minimize(search, first, z0, lb, ub, so.seed, stop_if_feasible=True)
-            phase_evals = len(first.history)
-            stats["phase_one_evals"] = phase_evals
+            phase_evals += len(first.history)
+            stats["phase_one_evals"] = len(first.history)
             if first.best is None:
-                return _finish(problem, options, evaluator, outcome, first, t0, stats)
+                return _finish(problem, options, evaluator, outcome, first, t0, stats, 1)
             z0 = first.best[0]
         blocks = BlockEvaluator(pool, z0, free, binary=binary, bar=bar,
-                                budget=max(budget - phase_evals, 1))
+                                budget=max(so.max_evals - phase_evals, 1),
+                                journal=journal and journal.segment(label))
         outcome = _minimize(search, blocks, z0, lb, ub, so.seed, extreme_barrier=binary)
         return _finish(problem, options, evaluator, outcome, blocks, t0, stats, phase_evals)
     finally:
@@ -276,6 +414,8 @@ def _search(problem: Problem, options: RCCDOptions, label: str = "rccd") -> Resu
         pool.close()
         if bar is not None:
             bar.close()
+        if journal is not None:
+            journal.flush()
 
 
 def _minimize(search, blocks: BlockEvaluator, z0, lb, ub, seed, **kind) -> SearchOutcome:

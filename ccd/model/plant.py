@@ -60,10 +60,12 @@ class Discretisation(Options):
     """
 
     method: Literal["rk4", "cvodes", "idas", "collocation"] = "rk4"
-    substeps: int = option(20, lo=1)
-    elements: int = option(4, lo=1)
+    # upper bounds: the symbolic map grows linearly with each (the dual tank's builds in 4 s at
+    # 10**4 substeps, so 10**6 would take 7 min before any work); far beyond any need here
+    substeps: int = option(20, lo=1, hi=10_000)
+    elements: int = option(4, lo=1, hi=1_000)
     degree: int = option(3, lo=1, hi=9)
-    newton_iterations: int = option(4, lo=1)
+    newton_iterations: int = option(4, lo=1, hi=100)
     rtol: float = option(1e-10, lo=0.0, lo_open=True)
     atol: float = option(1e-10, lo=0.0, lo_open=True)
 
@@ -149,10 +151,17 @@ def one_step_map(problem: Problem, integrator: Discretisation | str = "rk4") -> 
     names = (["x", "u", "d", "p"], ["x_next"])
     if integ.method == "rk4":
         z0 = ca.DM(problem.z_guess)
-        xs, zs = ca.SX.sym("x", problem.n_x), ca.SX.sym("z", problem.n_z)
-        us, ds, ps = ca.SX.sym("u", problem.n_u), ca.SX.sym("d", problem.n_d), \
-            ca.SX.sym("p", problem.n_p)
-        f = ca.Function("f", [xs, zs, us, ds, ps], [problem.f(xs, zs, us, ds, ps)])
+        if problem.n_z:
+            xs, zs = ca.SX.sym("x", problem.n_x), ca.SX.sym("z", problem.n_z)
+            us, ds, ps = ca.SX.sym("u", problem.n_u), ca.SX.sym("d", problem.n_d), \
+                ca.SX.sym("p", problem.n_p)
+            f = ca.Function("f", [xs, zs, us, ds, ps], [problem.f(xs, zs, us, ds, ps)])
+        else:  # an ODE: f built on F's own symbols (2549 instructions for the dual tank,
+            # against 2904 through fresh symbols)
+            f_x = ca.Function("f", [x, u, d, p], [problem.f(x, z0, u, d, p)])
+
+            def f(xa, za, ua, da, pa):
+                return f_x(xa, ua, da, pa)
         h = tau / integ.substeps
         # z at the sample's start from the guesses (the algebraic function's iterations),
         # then every stage from the last one's
@@ -372,6 +381,15 @@ class FlatCall:
         """Evaluate on the current ``input``; a copy of the output."""
         self._trigger()
         return self._out.copy()
+
+    @property
+    def output(self) -> np.ndarray:
+        """The output buffer itself (overwritten by the next call; bind it, do not keep it)."""
+        return self._out
+
+    def trigger(self) -> None:
+        """Evaluate on the current ``input`` into :attr:`output`."""
+        self._trigger()
 
     def __call__(self, z) -> np.ndarray:
         self.input[:] = z

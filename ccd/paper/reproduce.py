@@ -40,7 +40,7 @@ PAPER_TABLE1 = {
 CERTIFIED = {"tube": "mission", "lqr_r": {"m_f": 100.0}, "frame": 0.01, "max_evals": 800,
              "calibrate": 3, "calibrate_evals": 300}
 DESIGNS = (("olccd", "OL CCD", {}),
-           ("rccd", "rCCD (paper)", {"tube": "horizon"}),
+           ("rccd", "rCCD (as in the paper)", {"tube": "horizon"}),
            ("rccd_certified", "rCCD certified", CERTIFIED))
 
 
@@ -48,9 +48,9 @@ def table1_markdown(results: dict) -> str:
     """Table 1 with our columns beside the paper's and the relative gaps over OL CCD."""
     ol = results["olccd"]
     names = [*ol.problem.param_names, *ol.problem.state_names]
-    cols = {"OL CCD (paper)": [], "rCCD (paper)": []}
-    for key, paper in (("OL CCD (paper)", PAPER_TABLE1["OL CCD"]),
-                       ("rCCD (paper)", PAPER_TABLE1["rCCD"])):
+    cols = {"OL CCD (Table 1)": [], "rCCD (Table 1)": []}
+    for key, paper in (("OL CCD (Table 1)", PAPER_TABLE1["OL CCD"]),
+                       ("rCCD (Table 1)", PAPER_TABLE1["rCCD"])):
         cols[key] = [f"{paper[n]:.4g}" for n in names] + [f"{paper['J']:.2f}"]
     labels = [label for key, label, _ in DESIGNS if key in results]
     table = design_table([results[k] for k, _, _ in DESIGNS if k in results], labels,
@@ -79,14 +79,14 @@ def reproduce(out: Path, n_draws: int = 1000, workers: int | None = None,
     With ``reuse``, designs already saved in DIR (from an earlier or interrupted run) are
     loaded instead of solved again; the case studies, figures and tables are redone.
     """
-    from tqdm import tqdm
+    from ccd.progress import bar
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     problem = ccd.problems.get("dual_tank")
     summary: dict = {"problem": "dual_tank", "timings_s": {}, "designs": {},
                      "case_study_1": {}, "case_study_2": {}, "robustness": {},
                      "adversarial": {}}
-    stages = tqdm(total=7, desc="reproduce", unit="stage", disable=not progress)
+    stages = bar(7, "reproduce", "stage", disable=not progress)  # lines in a log
     results: dict = {}
 
     def write_summary():

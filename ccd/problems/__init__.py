@@ -17,6 +17,7 @@ file: see ``examples/new_plant.py`` and ``docs/adding-a-plant.md``.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import importlib
 import importlib.util
@@ -28,7 +29,7 @@ from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from types import ModuleType
 
-from ccd.errors import ProblemDefinitionError, unknown_name
+from ccd.errors import CCDError, ProblemDefinitionError, UnknownOptionError, unknown_name
 from ccd.model.problem import Problem
 
 __all__ = ["register", "get", "names", "describe", "resolve", "ENTRY_POINT_GROUP"]
@@ -257,8 +258,8 @@ def get(spec: str, /, **overrides) -> Problem:
     ProblemDefinitionError
         If a user plant's file or module cannot be loaded, has no such factory, or the factory
         fails or does not return a Problem.
-    TypeError
-        If an override is not a parameter of the problem's factory.
+    UnknownOptionError
+        If an override is not a parameter of the problem's factory (also a TypeError).
     """
     source, factory, user = resolve(spec)
     try:
@@ -268,8 +269,11 @@ def get(spec: str, /, **overrides) -> Problem:
     accepts_any = not params or any(p.kind is p.VAR_KEYWORD for p in params.values())
     for key in overrides:
         if key not in params and not accepts_any:
-            raise TypeError(
+            close = difflib.get_close_matches(str(key), sorted(params), n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise UnknownOptionError(  # a TypeError too, like an unknown keyword
                 f"problem {spec!r} has no override {key!r}; expected one of {sorted(params)}."
+                f"{hint}"
             )
     if user:
         try:
@@ -281,7 +285,20 @@ def get(spec: str, /, **overrides) -> Problem:
                 f"problem {spec!r}: the factory failed with {_first_line(exc)}"
             ) from exc
     else:
-        problem = factory(**overrides)
+        given = ", ".join(f"{k}={v!r}" for k, v in overrides.items()) or "no overrides"
+        try:
+            problem = factory(**overrides)
+        except ProblemDefinitionError as exc:
+            if not overrides:
+                raise
+            raise ProblemDefinitionError(f"problem {spec!r} with {given}: {exc}") from exc
+        except CCDError:
+            raise
+        except Exception as exc:  # e.g. ZeroDivisionError from dt=0: name the overrides
+            raise ProblemDefinitionError(
+                f"problem {spec!r} with {given}: the factory failed with {_first_line(exc)}; "
+                "check the overrides' values."
+            ) from exc
     if not isinstance(problem, Problem):
         raise ProblemDefinitionError(
             f"problem {spec!r}: the factory returned a {type(problem).__name__}; expected a "

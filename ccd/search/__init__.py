@@ -39,12 +39,12 @@ class SearchOptions(Options):
     Parameters
     ----------
     max_evals : int
-        Evaluation budget.
+        Evaluation budget (1 to 2^31 - 1: 2^31 made NOMAD segfault).
     seed : int
         Seed of the search's random choices (0 to 2^31 - 1).
     """
 
-    max_evals: int = option(1000, lo=1)
+    max_evals: int = option(1000, lo=1, hi=SEED_MAX)  # NOMAD's MAX_BB_EVAL is a C int too
     seed: int = option(0, lo=0, hi=SEED_MAX)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccd.options import option
-from ccd.search import SearchOptions, SearchOutcome, register_search
+from ccd.search import SEED_MAX, SearchOptions, SearchOutcome, register_search
 
 __all__ = ["NomadOptions", "Nomad"]
 
@@ -35,10 +35,16 @@ class NomadOptions(SearchOptions):
         ``("QUAD_MODEL_SEARCH true",)`` to restore NOMAD's quadratic-model search.
     """
 
-    block_size: int = option(8, lo=1)
+    block_size: int = option(8, lo=1, hi=SEED_MAX)  # a C int in NOMAD (2^31 segfaulted it)
     frame: float = option(0.05, lo=0.0, hi=1.0, lo_open=True)
     min_frame: float = option(1e-4, lo=0.0, hi=1.0, lo_open=True)
     params: tuple[str, ...] = ()
+
+    def check(self) -> None:
+        """Check ``params`` against NOMAD's names and by a trial run (``ccd.nomad_params``)."""
+        if self.params:
+            from ccd.nomad_params import check
+            check(self.params, "option params")  # build() puts "search." in front
 
 
 class Nomad:
