@@ -37,8 +37,9 @@ HOW_TO_OVERRIDE = ("pass the problem explicitly (problem=..., CLI --problem/--se
 
 # Compared first (a different plant), then the sizes, then the arrays in declared order.
 _FIRST = ("name", "state_names", "input_names", "disturbance_names", "param_names",
-          "path_names", "state_units", "input_units", "disturbance_units", "param_units",
-          "n_steps", "dt", "constants")
+          "algebraic_names", "terminal_names", "path_names", "state_units", "input_units",
+          "disturbance_units", "param_units", "algebraic_units", "terminal_units", "n_steps",
+          "dt", "constants")
 _NOT_COMPARED = ("options", "source")  # how the problem is found, not what it is
 _REL_TOL = 1e-12  # relative difference below which two stored numbers are one (float rounding)
 
@@ -140,6 +141,12 @@ def _adopt(problem: Problem, s: ProblemSummary) -> Problem:
     }
     if s.d_lb is not None and s.d_ub is not None:
         changes["disturbances"] = signals(problem.disturbances, lb=s.d_lb, ub=s.d_ub)
+    for group, names, lb, ub in (("algebraic", s.algebraic_names, s.z_lb, s.z_ub),
+                                 ("terminal_rows", s.terminal_names, s.terminal_lb,
+                                  s.terminal_ub)):
+        sigs = tuple(getattr(problem, group, ()))
+        if names is not None and tuple(x.name for x in sigs) == tuple(names) and sigs:
+            changes[group] = signals(sigs, lb=lb, ub=ub)
     if s.profiles is not None:
         changes["profiles"] = {k: np.asarray(v, float) for k, v in s.profiles.items()}
     elif s.n_steps != problem.n_steps:
@@ -169,7 +176,7 @@ def mismatches(stored: ProblemSummary, rebuilt: ProblemSummary) -> list[tuple[st
         if detail:
             out.append((key, detail))
         if key in ("state_names", "input_names", "disturbance_names", "param_names",
-                   "n_steps") and detail:
+                   "algebraic_names", "terminal_names", "n_steps") and detail:
             break  # a different plant or mission: the arrays cannot be compared
     return out
 

@@ -88,6 +88,14 @@ class ProblemSummary:
     d_lb: np.ndarray | None = None       # declared ranges of the disturbances (None: not stored)
     d_ub: np.ndarray | None = None
     profiles: dict | None = None         # named profiles (n_steps, n_d) (None: not stored)
+    algebraic_names: tuple[str, ...] | None = None   # a DAE's algebraic states (None: not stored)
+    algebraic_units: tuple[str, ...] | None = None
+    z_lb: np.ndarray | None = None
+    z_ub: np.ndarray | None = None
+    terminal_names: tuple[str, ...] | None = None    # terminal rows (None: not stored)
+    terminal_units: tuple[str, ...] | None = None
+    terminal_lb: np.ndarray | None = None
+    terminal_ub: np.ndarray | None = None
 
     @classmethod
     def from_problem(cls, problem: Problem, options: dict | None = None) -> ProblemSummary:
@@ -110,7 +118,18 @@ class ProblemSummary:
             d_nominal=np.array(problem.d_nominal), source=problem.source,
             d_lb=problem.lb("disturbances"), d_ub=problem.ub("disturbances"),
             profiles={str(k): np.array(v, float) for k, v in problem.profiles.items()},
+            **_rows(problem, "algebraic", "z"), **_rows(problem, "terminal_rows", "terminal"),
         )
+
+
+def _rows(problem: Problem, group: str, key: str) -> dict:
+    """Names, units and bounds of a problem's algebraic states or terminal rows."""
+    sigs = tuple(getattr(problem, group, ()))
+    prefix = "algebraic" if key == "z" else key
+    return {f"{prefix}_names": tuple(x.name for x in sigs),
+            f"{prefix}_units": tuple(x.unit for x in sigs),
+            f"{key}_lb": np.array([x.lb for x in sigs], float),
+            f"{key}_ub": np.array([x.ub for x in sigs], float)}
 
 
 Schedule = AffineSchedule  # the name of earlier versions
@@ -358,6 +377,13 @@ def _write(f: h5py.File, r: Result) -> None:
     for key in ("d_lb", "d_ub"):
         if getattr(s, key) is not None:
             g.create_dataset(key, data=np.asarray(getattr(s, key), float))
+    for key in ("algebraic", "terminal"):
+        if getattr(s, f"{key}_names") is not None:
+            g.create_dataset(f"{key}_names", data=_str_array(getattr(s, f"{key}_names")))
+            g.create_dataset(f"{key}_units", data=_str_array(getattr(s, f"{key}_units")))
+    for key in ("z_lb", "z_ub", "terminal_lb", "terminal_ub"):
+        if getattr(s, key) is not None:
+            g.create_dataset(key, data=np.asarray(getattr(s, key), float))
     if s.profiles is not None:
         names = list(s.profiles)
         g.create_dataset("profile_names", data=_str_array(names))
@@ -572,6 +598,17 @@ class _Reader:
         for key in ("d_lb", "d_ub"):
             if key in g:
                 extra[key] = self.array(f"problem/{key}", (n_d,), nan=False)
+        for key, bound in (("algebraic", "z"), ("terminal", "terminal")):
+            if f"{key}_names" in g:
+                names = self.names(f"problem/{key}_names")
+                extra[f"{key}_names"] = names
+                extra[f"{key}_units"] = self.names(f"problem/{key}_units")
+                if len(extra[f"{key}_units"]) != len(names):
+                    raise self.fail(f"has {len(extra[f'{key}_units'])} units for {len(names)} "
+                                    "names", "one unit per name")
+                for side in ("lb", "ub"):
+                    extra[f"{bound}_{side}"] = self.array(f"problem/{bound}_{side}",
+                                                          (len(names),), nan=False)
         if "profile_names" in g:
             names = self.names("problem/profile_names")
             stack = self.array("problem/profiles", (len(names), n, n_d), finite=True)

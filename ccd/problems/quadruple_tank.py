@@ -54,11 +54,23 @@ def dynamics(x, u, d, p):
             (-_out(a4, h4) + (1 - g1) * f1) / A_TANK[3]]
 
 
-def make_band(half_width: float):
+def delivered(x, u, d, p, dt: float):
+    """Each consumer's delivered flow over the coming sample (cm^3/s): its mean to first
+    order, the outflow at mid-sample q_i(h_i) + q_i'(h_i) dh_i/dt tau / 2."""
+    rates = dynamics(x, u, d, p)
+    out = []
+    for i in (0, 1):
+        h = ca.fmax(x[i], 1e-3)
+        q = _out(p[2 + i], h)
+        out.append(q + q / (2 * h) * rates[i] * dt / 2)  # q' = q / (2 h) for q ~ sqrt(h)
+    return out
+
+
+def make_band(half_width: float, dt: float):
     """The path rows: each delivered flow within +-half_width of its demand (cm^3/s), and
     each pump below its rating (V); every row >= 0."""
     def rows(x, u, d, p):
-        q1, q2 = _out(p[2], x[0]), _out(p[3], x[1])
+        q1, q2 = delivered(x, u, d, p, dt)
         return [q1 - (d[0] - half_width), (d[0] + half_width) - q1,
                 q2 - (d[1] - half_width), (d[1] + half_width) - q2,
                 p[6] - u[0], p[7] - u[1]]
@@ -121,7 +133,7 @@ def make(*, n_steps: int = 80, dt: float = 5.0, low: float = 8.0, high: float = 
             Signal("a4", "cm^2", 0.02, 0.2, description="tank 4 outlet area"),
             Signal("vbar1", "V", 1.0, 10.0, description="pump 1 rating (largest voltage)"),
             Signal("vbar2", "V", 1.0, 10.0, description="pump 2 rating (largest voltage)")),
-        dynamics=dynamics, objective=objective, path=make_band(band),
+        dynamics=dynamics, objective=objective, path=make_band(band, dt),
         path_names=("q1_low", "q1_high", "q2_low", "q2_high", "pump1_rating",
                     "pump2_rating"),
         dt=dt, n_steps=n_steps, d_nominal=np.column_stack([d1, d2, zero, zero]),
