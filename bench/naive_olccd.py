@@ -15,8 +15,12 @@ import ccd
 from ccd.model.plant import one_step_map
 
 
-def solve(problem=None) -> dict:
-    """Build and solve; return the objective, IPOPT's status and the design."""
+def solve(problem=None, mapped: bool = True) -> dict:
+    """Build and solve; return the objective, IPOPT's status and the design.
+
+    ``mapped``: the continuity rows through ``F.map(n)`` (one call node), else one call of F
+    per interval (the loop most hand-written scripts have).
+    """
     pr = problem or ccd.problems.get("dual_tank")
     n = pr.n_steps
     F = one_step_map(pr)
@@ -26,9 +30,13 @@ def solve(problem=None) -> dict:
     u0 = opti.variable(pr.n_u)
     P = opti.variable(pr.n_p)
     D = pr.d_nominal.T
-    for k in range(n):
-        opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k], D[:, k], P))
-        opti.subject_to(U[0, k] + U[1, k] - D[2, k] >= 0)  # the path row, m_f + m_r >= m_e
+    if mapped:
+        opti.subject_to(X[:, 1:] == F.map(n)(X[:, :-1], U, D, ca.repmat(P, 1, n)))
+        opti.subject_to(U[0, :] + U[1, :] - D[2:3, :] >= 0)  # the path row, m_f + m_r >= m_e
+    else:
+        for k in range(n):
+            opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k], D[:, k], P))
+            opti.subject_to(U[0, k] + U[1, k] - D[2, k] >= 0)
     opti.subject_to(opti.bounded(pr.x0_lb, X[:, 0], pr.x0_ub))
     opti.subject_to(opti.bounded(np.tile(pr.lb("states")[:, None], (1, n)), X[:, 1:],
                                  np.tile(pr.ub("states")[:, None], (1, n))))

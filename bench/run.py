@@ -51,6 +51,29 @@ def olccd(out: dict) -> None:
 
 
 @section
+def olccd_naive(out: dict) -> None:
+    """OL CCD against a plain one-Opti script of the same problem (bench/naive_olccd.py),
+    alternating in one run (medians of 5 each)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import naive_olccd
+    problem = ccd.problems.get("dual_tank")
+    times = {"ccd": [], "naive": [], "naive_loop": []}
+    for _ in range(5):
+        for key, fn in (("ccd", lambda: ccd.solve(problem, method="olccd")),
+                        ("naive", lambda: naive_olccd.solve(problem)),
+                        ("naive_loop", lambda: naive_olccd.solve(problem, mapped=False))):
+            t0 = time.perf_counter()
+            fn()
+            times[key].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    out["olccd_solve_s"] = med["ccd"]
+    out["olccd_naive_s"] = med["naive"]
+    out["olccd_naive_loop_s"] = med["naive_loop"]
+    out["olccd_over_naive"] = med["ccd"] / med["naive"]
+    out["olccd_naive_objective_kg"] = naive_olccd.solve(problem)["objective"]
+
+
+@section
 def one_step(out: dict) -> None:
     problem = ccd.problems.get("dual_tank")
     F = one_step_map(problem)

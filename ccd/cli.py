@@ -315,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reuse", action="store_true",
                    help="load designs already saved in OUT instead of solving them again")
     p.set_defaults(func=_cmd_reproduce)
+
+    from ccd.study import add_subcommand  # ccd study PROBLEM --out DIR (ccd/study.py)
+    add_subcommand(sub)
     return parser
 
 

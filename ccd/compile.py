@@ -32,7 +32,10 @@ __all__ = ["compiled", "compiler_available", "default_compile"]
 
 
 def default_compile() -> bool:
-    """The default of the ``compile`` option: a compiler is found and ``CCD_COMPILE`` is not 0."""
+    """Return the default of the ``compile`` option.
+
+    True when a compiler is found and ``CCD_COMPILE`` is not 0.
+    """
     return os.environ.get("CCD_COMPILE", "1") != "0" and compiler_available() is not None
 
 

@@ -267,7 +267,7 @@ def plot(results, profile: str | None = None, out: str | os.PathLike | None = No
 
 
 def robustness_figure(path, reports: Mapping[str, object], threshold: float = 1e-3) -> Path:
-    """Distribution of the worst state violation per draw, one histogram per design.
+    """Distribution of the worst constraint-row violation per draw, one histogram per design.
 
     Parameters
     ----------
@@ -300,7 +300,7 @@ def robustness_figure(path, reports: Mapping[str, object], threshold: float = 1e
         ax.hist(v, bins=bins, alpha=0.55, color=color,
                 label=f"{label}: {np.sum(v > threshold)}/{r.n} draws violate")
     ax.axvline(threshold, color="red", ls="--", lw=1, label=f"threshold {threshold:g}")
-    ax.set_xlabel("worst state violation per draw (share of the bound's range; <= 0: inside)")
+    ax.set_xlabel("worst constraint-row violation per draw (share of its scale; <= 0: inside)")
     ax.set_ylabel("draws")
     n = next(iter(reports.values())).n
     ax.set_title(f"Robustness over {n} disturbance draws inside W")

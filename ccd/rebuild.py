@@ -262,28 +262,4 @@ def check_disturbance(problem: Problem, D, label: str = "disturbance") -> np.nda
     ProblemDefinitionError
         Naming ``label``, the first offending entry (step and signal) and what was expected.
     """
-    try:
-        arr = np.asarray(D, float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemDefinitionError(
-            f"{label} = {D!r:.80}; expected an array ({problem.n_steps}, {problem.n_d}) of "
-            "numbers.") from exc
-    if arr.shape != (problem.n_steps, problem.n_d):
-        raise ProblemDefinitionError(
-            f"{label} has shape {arr.shape}; expected ({problem.n_steps}, {problem.n_d}) "
-            f"(n_steps, one column per disturbance: {', '.join(problem.names('disturbances'))}).")
-    bad = np.argwhere(~np.isfinite(arr))
-    if bad.size:
-        k, j = (int(i) for i in bad[0])
-        raise ProblemDefinitionError(
-            f"{label}[{k}, {problem.disturbances[j].name}] = {arr[k, j]}; expected finite "
-            "numbers.")
-    lo, hi = problem.lb("disturbances"), problem.ub("disturbances")
-    out = np.argwhere((arr < lo) | (arr > hi))
-    if out.size:
-        k, j = (int(i) for i in out[0])
-        sig = problem.disturbances[j]
-        raise ProblemDefinitionError(
-            f"{label}[{k}, {sig.name}] = {arr[k, j]:.6g} {sig.unit} lies outside the declared "
-            f"range [{sig.lb:g}, {sig.ub:g}] of {sig.name}.")
-    return arr
+    return np.array(problem.check_profile(label, D))

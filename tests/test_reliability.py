@@ -142,7 +142,7 @@ def test_an_unexpected_exception_is_an_internal_error_on_one_line(monkeypatch, c
      ProblemDefinitionError, "profile has shape (3, 3)"),
     (lambda r, p: ccd.simulate(r, disturbance=p.d_nominal - [10.0, 0, 0], problem=p,
                                integrator="rk4"),
-     ProblemDefinitionError, "disturbance[0, Q_h] = -6 kW lies outside the declared range"),
+     ProblemDefinitionError, "disturbance[0, Q_h] = -6.0 kW lies outside the declared range"),
     (lambda r, p: ccd.simulate(r, disturbance=np.full((100, 3), np.nan), problem=p),
      ProblemDefinitionError, "disturbance[0, Q_h] = nan; expected finite"),
     (lambda r, p: ccd.simulate(r, integrator="euler", problem=p), ProblemDefinitionError,

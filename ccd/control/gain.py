@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccd.errors import NotStabilizableError
 from ccd.linalg import Decomposition, controllable_decomposition, dlqr, lqr_gain_function
 from ccd.model.plant import Packed
 

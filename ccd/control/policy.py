@@ -41,7 +41,7 @@ class Policy(Protocol):
         """(Phi_k, E_k) of the linearised deployed loop at step k of the design run."""
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """What a file stores of the policy (name -> array)."""
+        """Return what a file stores of the policy (name -> array)."""
 
 
 def _lin(lin_fn, x, u, d, p):
@@ -70,7 +70,7 @@ class AffineSchedule:
         return int(self.c.shape[0])
 
     def inputs(self, k: int, x: np.ndarray, u_lb: np.ndarray, u_ub: np.ndarray) -> np.ndarray:
-        """The deployed input at step k for measured state(s) x."""
+        """Return the deployed input at step k for measured state(s) x."""
         u = self.c[k] + (np.asarray(x) - self.x_e[k]) @ self.K[k].T + self.u_e[k]
         return np.clip(u, u_lb, u_ub)
 

@@ -60,8 +60,9 @@ class InnerController(Protocol):
 
     def step(self, k: int, x: np.ndarray, u_prev: np.ndarray, preview: np.ndarray,
              p: np.ndarray, state: Any) -> tuple[StepOutcome, Any]:
-        """One step: the outcome and the next controller state. Never raises for a numerical
-        failure (that is an infeasible outcome with its reason).
+        """One step: the outcome and the next controller state.
+
+        Never raises for a numerical failure (that is an infeasible outcome with its reason).
         """
 
 

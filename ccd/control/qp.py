@@ -101,7 +101,7 @@ class RobustQP:
         self._out = flat_slices([n_rows * n_var, n_rows, n_rows, n_rows])
 
     def args(self, values: dict) -> list:
-        """The step parameters in the order of the compiled functions."""
+        """Return the step parameters in the order of the compiled functions."""
         return [values[k] for k in self.param_names]
 
     def tube_maps(self, args: list) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +109,7 @@ class RobustQP:
         return tuple(self.tube_fn(*args))
 
     def new_solver(self) -> QPSolver | None:
-        """A fresh qpOASES instance for one mission (None without the QP).
+        """Return a fresh qpOASES instance for one mission (None without the QP).
 
         qpOASES, through CasADi, hot-starts every solve from the previous one in the same
         instance: its active set and factorisations are state. A fresh instance per mission,

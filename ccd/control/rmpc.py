@@ -127,9 +127,10 @@ class RMPCOptions(ControllerOptions):
                     f"option lqr_q[{key!r}] = {value!r}; expected a number >= 0.")
 
     def backoffs(self, problem: Problem) -> dict[str, tuple[float, float]]:
-        """Back-offs (lower, upper) per row group (``ccd.control.rows.row_groups``: a state,
-        an input, ``"rate NAME"``, ``"path NAME"``, an algebraic state, ``"terminal NAME"``),
-        in the rows' units.
+        """Back-offs (lower, upper) per row group, in the rows' units.
+
+        The row groups are those of ``ccd.control.rows.row_groups``: a state, an input,
+        ``"rate NAME"``, ``"path NAME"``, an algebraic state, ``"terminal NAME"``.
 
         Raises
         ------
@@ -233,8 +234,10 @@ class RobustMPC:
 
     # ------------------------------------------------------------------ protocol
     def initial_state(self, x0: np.ndarray, u0: np.ndarray, p: np.ndarray) -> RMPCState:
-        """A fresh QP instance; no tube for tube="horizon", an empty one for "mission" (the
-        deployed loop starts exactly at x0).
+        """Return the start state: a fresh QP instance and the tube.
+
+        No tube for tube="horizon", an empty one for "mission" (the deployed loop starts
+        exactly at x0).
         """
         tube = (empty_tube(self.problem.n_x, self.problem.n_u)
                 if self.options.tube == "mission" else None)
@@ -341,8 +344,11 @@ class RobustMPC:
 
     # ------------------------------------------------------------------ helpers
     def _plan(self, k, x, u_prev, preview, p, plan):
-        """Linearisations along the plan: its inputs (u_prev held at the first step), its
-        states re-simulated on the nonlinear plant from x under the previewed loads."""
+        """Linearisations along the plan.
+
+        The plan's inputs (u_prev held at the first step) and its states re-simulated on the
+        nonlinear plant from x under the previewed loads.
+        """
         pr, N = self.problem, self.N
         u_bar = np.tile(u_prev, (N, 1)) if plan is None else np.asarray(plan, float)
         x_bar = np.empty((N + 1, pr.n_x))

@@ -27,7 +27,7 @@ class Tube:
 
 
 def empty_tube(n_x: int, n_u: int) -> Tube:
-    """The tube at the mission's start (the deployed loop starts exactly at x0)."""
+    """Return the tube at the mission's start (the deployed loop starts exactly at x0)."""
     return Tube(np.zeros((n_x, 0)), np.zeros((n_u, 0)), np.zeros(n_x), np.zeros(n_u))
 
 

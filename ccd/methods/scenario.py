@@ -132,7 +132,7 @@ class ScenarioOptions(Options):
                             f"of {what}; expected {n} for problem {problem.name!r}.")
 
     def effective(self) -> dict:
-        """The options as run, JSON-ready (user scenarios and Results by name)."""
+        """Return the options as run, JSON-ready (user scenarios and Results by name)."""
         out = as_dict(self)
         out["scenarios"] = sorted(self.scenarios) if self.scenarios else None
         for name in ("start", "fixed"):
@@ -144,7 +144,7 @@ class ScenarioOptions(Options):
 
 def scenario_profiles(problem: Problem, options: ScenarioOptions
                       ) -> tuple[list[str], list[np.ndarray]]:
-    """The scenarios' names and loads (n_steps, n_d): the profile first, identical ones once.
+    """Return the scenarios' names and loads (n_steps, n_d): the profile first, duplicates once.
 
     Raises
     ------
@@ -193,7 +193,7 @@ def scenario_profiles(problem: Problem, options: ScenarioOptions
 
 def _guess(problem: Problem, options: ScenarioOptions, ms: ScenarioShooting,
            base: np.ndarray) -> tuple[dict, str, float | None]:
-    """The starting point of every scenario, what it is, and OL CCD's objective if solved."""
+    """Return every scenario's starting point, what it is, and OL CCD's J if solved."""
     start = options.start
     if isinstance(start, Result):
         r = start
@@ -237,7 +237,7 @@ def run(problem: Problem, options: ScenarioOptions) -> Result:
     t_solve = time.perf_counter() - t1
     status = Status.SUCCESS if sol.success else (
         Status.INFEASIBLE if "Infeasible" in sol.return_status else Status.FAILED)
-    kind = (f"the profile alone" if len(names) == 1 else
+    kind = ("the profile alone" if len(names) == 1 else
             f"{len(names)} scenarios (the profile"
             + (f" and {sum(n.startswith('vertex') for n in names)} vertices of W"
                if options.vertices else "")

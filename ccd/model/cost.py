@@ -1,5 +1,7 @@
-"""The objective along a run: J = J_design(p, x_0) + sum_k L(x_k, z_k, u_k, d_k, p) tau +
-Phi(x_N, z_N, p), and the terminal rows psi(x_N, z_N, p) (``ccd.model.problem``).
+"""The objective along a run and the terminal rows (``ccd.model.problem``).
+
+J = J_design(p, x_0) + sum_k L(x_k, z_k, u_k, d_k, p) tau + Phi(x_N, z_N, p), and the
+terminal rows are psi(x_N, z_N, p).
 
 z_k are the algebraic states at the samples, solved from (x_k, u_k, d_k); at the end of the
 mission the last input and disturbance are held (z_N from (x_N, u_{N-1}, d_{N-1})).
@@ -40,7 +42,10 @@ class Costs:
         self._Z_map = self._Z.map(n + 1)
 
     def samples_z(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, p) -> np.ndarray:
-        """z at the samples (n_steps + 1, n_z) of a run X (n+1, n_x), U (n, n_u), D (n, n_d)."""
+        """Return z at the samples (n_steps + 1, n_z) of a run.
+
+        The run is X (n+1, n_x), U (n, n_u), D (n, n_d).
+        """
         pr = self.problem
         if not pr.n_z:
             return np.zeros((X.shape[0], 0))

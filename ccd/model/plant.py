@@ -79,7 +79,7 @@ def _symbols(problem: Problem, sym=ca.SX):
 
 
 def _newton(problem: Problem, x, z, u, d, p, iterations: int):
-    """z after Newton iterations on g(x, z, u, d, p) = 0 (unrolled; SX in, SX out)."""
+    """Return z after Newton iterations on g(x, z, u, d, p) = 0 (unrolled; SX in, SX out)."""
     zs = ca.SX.sym("z", problem.n_z)
     xs, us, ds, ps = _symbols(problem)
     g = problem.g(xs, zs, us, ds, ps)
@@ -105,8 +105,11 @@ def algebraic_function(problem: Problem, iterations: int = 8) -> ca.Function:
 
 
 def _radau(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Radau IIA points tau_1..tau_d in (0, 1] and the derivative matrix of the Lagrange
-    polynomials through (0, tau_1, ..., tau_d) at tau_1..tau_d (rows: points)."""
+    """Radau IIA points and the derivative matrix of their Lagrange polynomials.
+
+    The points are tau_1..tau_d in (0, 1]; the matrix holds the derivatives of the Lagrange
+    polynomials through (0, tau_1, ..., tau_d) at tau_1..tau_d (rows: points).
+    """
     tau = np.append(0.0, np.array(ca.collocation_points(degree, "radau")))
     D = np.zeros((degree, degree + 1))
     for r in range(degree + 1):

@@ -203,19 +203,44 @@ class Problem:
         hi_f = np.where(np.isfinite(hi), hi, lo_f)
         return 0.5 * (lo_f + hi_f)
 
-    def _check_profile(self, label: str, value: Any) -> np.ndarray:
-        arr = frozen_array(value, label, (self.n_steps, len(self.disturbances)))
-        lb = np.array([s.lb for s in self.disturbances])
-        ub = np.array([s.ub for s in self.disturbances])
-        out = np.argwhere((arr < lb) | (arr > ub))
+    def check_profile(self, label: str, value: Any) -> np.ndarray:
+        """Return a disturbance profile checked (read-only).
+
+        Checked: shape (n_steps, n_d), finite, inside the disturbances' declared ranges.
+
+        Raises
+        ------
+        ProblemDefinitionError
+            Naming ``label``, the first offending entry (step and signal) and what was
+            expected.
+        """
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ProblemDefinitionError(
+                f"{label} = {value!r:.80}; expected an array ({self.n_steps}, {self.n_d}) of "
+                "numbers.") from exc
+        if arr.shape != (self.n_steps, self.n_d):
+            raise ProblemDefinitionError(
+                f"{label} has shape {arr.shape}; expected ({self.n_steps}, {self.n_d}) "
+                f"(n_steps, one column per disturbance: {', '.join(self.names('disturbances'))}).")
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            k, j = (int(i) for i in bad[0])
+            raise ProblemDefinitionError(
+                f"{label}[{k}, {self.disturbances[j].name}] = {arr[k, j]}; expected finite "
+                f"numbers (index ({k}, {j})).")
+        out = np.argwhere((arr < self.lb("disturbances")) | (arr > self.ub("disturbances")))
         if out.size:
             k, j = (int(i) for i in out[0])
             sig = self.disturbances[j]
             raise ProblemDefinitionError(
                 f"{label}[{k}, {sig.name}] = {arr[k, j]} {sig.unit} lies outside the declared "
-                f"range [{sig.lb}, {sig.ub}]."
-            )
+                f"range [{sig.lb}, {sig.ub}] of {sig.name}.")
+        arr.setflags(write=False)
         return arr
+
+    _check_profile = check_profile
 
     # ------------------------------------------------------------------ uniform functions
     # Every consumer calls these: z is an argument whether or not the plant is a DAE.
@@ -226,30 +251,30 @@ class Problem:
         return _as_vector(self.dynamics(x, u, d, p))
 
     def g(self, x, z, u, d, p):
-        """The algebraic residuals (an empty column for an ODE)."""
+        """Return the algebraic residuals (an empty column for an ODE)."""
         return _as_vector(self.alg(x, z, u, d, p)) if self.n_z else ca.DM(0, 1)
 
     def h(self, x, z, u, d, p):
-        """The path rows (an empty column without ``path``)."""
+        """Return the path rows (an empty column without ``path``)."""
         if self.path is None:
             return ca.DM(0, 1)
         args = (x, z, u, d, p) if self.n_z else (x, u, d, p)
         return _as_vector(self.path(*args))
 
     def L(self, x, z, u, d, p):
-        """The stage cost (0 without ``stage_cost``)."""
+        """Return the stage cost (0 without ``stage_cost``)."""
         if self.stage_cost is None:
             return ca.DM(0)
         return self.stage_cost(*((x, z, u, d, p) if self.n_z else (x, u, d, p)))
 
     def Phi(self, x, z, p):
-        """The terminal cost (0 without ``terminal_cost``)."""
+        """Return the terminal cost (0 without ``terminal_cost``)."""
         if self.terminal_cost is None:
             return ca.DM(0)
         return self.terminal_cost(*((x, z, p) if self.n_z else (x, p)))
 
     def psi(self, x, z, p):
-        """The terminal rows (an empty column without ``terminal``)."""
+        """Return the terminal rows (an empty column without ``terminal``)."""
         if self.terminal is None:
             return ca.DM(0, 1)
         return _as_vector(self.terminal(*((x, z, p) if self.n_z else (x, p))))
@@ -380,8 +405,11 @@ class Problem:
         return arr
 
     def design_objective(self, p: Any, x0: Any) -> Any:
-        """Return the design part of what the optimisers minimise: J_design plus the weighted
-        tie-break (if any); the trajectory terms are added by each method along its run."""
+        """Return the design part of what the optimisers minimise.
+
+        That is J_design plus the weighted tie-break (if any); the trajectory terms are added
+        by each method along its run.
+        """
         obj = self.objective(p, x0)
         if self.tie_break is not None and self.tie_break_weight > 0:
             obj = obj + self.tie_break_weight * self.tie_break(p, x0)

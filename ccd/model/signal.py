@@ -1,5 +1,8 @@
-"""Named, unit-carrying scalar signals: states, algebraic states, inputs, disturbances,
-design parameters and terminal rows."""
+"""Named, unit-carrying scalar signals.
+
+They are the states, algebraic states, inputs, disturbances, design parameters and
+terminal rows.
+"""
 
 from __future__ import annotations
 
@@ -88,6 +91,27 @@ class Signal:
 
 
 def frozen_array(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Return ``value`` as a read-only float array of the given shape.
+
+    Parameters
+    ----------
+    value : array_like
+        The numbers to store.
+    name : str
+        The field's name, used in error messages.
+    shape : tuple of int
+        The expected shape.
+
+    Returns
+    -------
+    ndarray
+        A float copy of ``value`` with its write flag cleared.
+
+    Raises
+    ------
+    ProblemDefinitionError
+        If ``value`` is not numeric, has another shape or holds a non-finite value.
+    """
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -319,4 +319,7 @@ def describe(name: str) -> str:
 
 
 # Built-in problems register themselves on import.
+from ccd.problems import cooling_loop as _cooling_loop  # noqa: E402, F401
 from ccd.problems import dual_tank as _dual_tank  # noqa: E402, F401
+from ccd.problems import quadruple_tank as _quadruple_tank  # noqa: E402, F401
+from ccd.problems import quarter_car as _quarter_car  # noqa: E402, F401

@@ -57,7 +57,7 @@ def _loss(k_t, k_l, q):
 
 
 def residuals(x, z, u, d, p):
-    """The four algebraic equations (kPa, kPa, kPa, kg/s C)."""
+    """Return the four algebraic residuals (kPa, kPa, kPa, kg/s C)."""
     q1, q2, dp, t_mix = z[0], z[1], z[2], z[3]
     q = q1 + q2
     return [dp - (p[0] * u[0] ** 2 - K_PUMP * q * ca.fabs(q)),
@@ -67,7 +67,7 @@ def residuals(x, z, u, d, p):
 
 
 def dynamics(x, z, u, d, p):
-    """The plate's and the tank's energy balances (K/s)."""
+    """Return the plate's and the tank's energy balances (K/s)."""
     q1, q2, t_mix = z[0], z[1], z[3]
     return [(d[0] - C_P * q1 * (x[0] - x[1])) / C_PLATE,
             (C_P * (q1 + q2) * (t_mix - x[1]) - (x[1] - T_SINK) / R_HX) / p[2]]
@@ -146,6 +146,12 @@ def make(*, n_steps: int = 100, dt: float = 1.0, base: float = 2.0, peak: float 
             "Co-design pump size, branch orifice and tank capacitance; pump speed input; "
             "pulsed, uncertain cold-plate load."),
     )
+
+
+# The study's settings (``ccd study cooling_loop``): RK4 with 4 substeps of 0.25 s instead of
+# 20 (the plate's fastest mode, c_p q_1 / C_plate at q_1 = 1 kg/s, is 2.1 1/s: h lambda = 0.5);
+# OL CCD's J agrees with 20 substeps to 1e-9 and solves in 4.5 s instead of 26 s (docs page).
+STUDY: dict = {"all": {"substeps": 4}}
 
 
 register("cooling_loop", make)

@@ -63,8 +63,10 @@ def dynamics_dae(x, z, u, d, p):
 
 
 def mixing(x, z, u, d, p):
-    """The mixing equation m_m T_m = m_f T_f + m_r T_r (kg/s K); dg/dT_m = m_m > 0 wherever
-    the loop-flow path row m_m >= m_e > 0 holds."""
+    """Return the residual of the mixing equation m_m T_m = m_f T_f + m_r T_r (kg/s K).
+
+    dg/dT_m = m_m > 0 wherever the loop-flow path row m_m >= m_e > 0 holds.
+    """
     return [(u[0] + u[1]) * z[0] - u[0] * p[2] - u[1] * x[4]]
 
 
@@ -170,7 +172,7 @@ def make(*, w_scale: float = 1.0, dt: float = 1.0, t_final: float = 100.0) -> Pr
 
 
 def make_dae(*, w_scale: float = 1.0, dt: float = 1.0, t_final: float = 100.0) -> Problem:
-    """The dual tank as a DAE: Eq. 1 with T_m an algebraic state (same overrides as ``make``).
+    """Build the dual tank as a DAE: Eq. 1 with T_m an algebraic state (same overrides as ``make``).
 
     Its designs equal the ODE form's (the substitution of T_m is exact); it exercises the
     DAE path of every method.

@@ -55,8 +55,10 @@ def dynamics(x, u, d, p):
 
 
 def delivered(x, u, d, p, dt: float):
-    """Each consumer's delivered flow over the coming sample (cm^3/s): its mean to first
-    order, the outflow at mid-sample q_i(h_i) + q_i'(h_i) dh_i/dt tau / 2."""
+    """Return each consumer's delivered flow over the coming sample (cm^3/s).
+
+    Its mean to first order: the outflow at mid-sample, q_i(h_i) + q_i'(h_i) dh_i/dt tau / 2.
+    """
     rates = dynamics(x, u, d, p)
     out = []
     for i in (0, 1):
@@ -67,8 +69,11 @@ def delivered(x, u, d, p, dt: float):
 
 
 def make_band(half_width: float, dt: float):
-    """The path rows: each delivered flow within +-half_width of its demand (cm^3/s), and
-    each pump below its rating (V); every row >= 0."""
+    """Return the path rows, each >= 0.
+
+    Each delivered flow within +-half_width of its demand (cm^3/s), each pump below its
+    rating (V).
+    """
     def rows(x, u, d, p):
         q1, q2 = delivered(x, u, d, p, dt)
         return [q1 - (d[0] - half_width), (d[0] + half_width) - q1,
@@ -78,14 +83,17 @@ def make_band(half_width: float, dt: float):
 
 
 def objective(p, x0):
-    """The pumps' rated flows k_1 vbar_1 + k_2 vbar_2 (cm^3/s)."""
+    """Return the pumps' rated flows k_1 vbar_1 + k_2 vbar_2 (cm^3/s)."""
     return K_1 * p[6] + K_2 * p[7]
 
 
 def demand(t: np.ndarray, low: float, high: float, start: float, ramp: float,
            hold: float) -> np.ndarray:
-    """``low``, a ramp to ``high`` from ``start`` over ``ramp`` s, ``hold`` s there, and the
-    ramp back down (cm^3/s)."""
+    """Return a demand (cm^3/s) at instants t (s).
+
+    ``low``, a ramp to ``high`` from ``start`` over ``ramp`` s, ``hold`` s there, and the ramp
+    back down.
+    """
     knots = [0.0, start, start + ramp, start + ramp + hold, start + 2 * ramp + hold, 1e9]
     return np.interp(t, knots, [low, low, high, high, low, low])
 
@@ -147,6 +155,12 @@ def make(*, n_steps: int = 80, dt: float = 5.0, low: float = 8.0, high: float = 
             "Delivered flows inside a band around out-of-phase demand ramps; unmeasured "
             "inflows in W; square-root outflows."),
     )
+
+
+# The study's settings (``ccd study quadruple_tank``): both rCCD runs linearise along the plan
+# (``linearization="trajectory"``); with the paper's one linearisation per step no robustly
+# feasible design was found (docs page, measured).
+STUDY: dict = {"rccd": {"linearization": "trajectory"}}
 
 
 register("quadruple_tank", make)

@@ -41,7 +41,7 @@ C_COST = 2e-4     # cost per N s/m of damping (docs page: chosen, measured balan
 
 
 def dynamics(x, u, d, p):
-    """The quarter car (module docstring); pure, numbers or CasADi symbols."""
+    """Return dx/dt of the quarter car (module docstring); numbers or CasADi symbols."""
     x_t, v_u, x_s, v_s = x[0], x[1], x[2], x[3]
     k, c = p[0], p[1]
     f = u[0]
@@ -64,7 +64,7 @@ def stage_cost(x, u, d, p):
 
 
 def tire_rows(x, u, d, p):
-    """The tire's contact force N = W_static - k_t x_t inside [0.2, 1.8] W_static (N, >= 0)."""
+    """Return the rows keeping the tire's contact force W - k_t x_t in [0.2, 1.8] W (N)."""
     contact = STATIC - K_T * x[0]
     return [contact - CONTACT * STATIC, (2.0 - CONTACT) * STATIC - contact]
 
@@ -135,6 +135,11 @@ def make(*, n_steps: int = 75, dt: float = 0.02, speed: float = 10.0, height: fl
             "J = hardware cost + integral of road holding, ride comfort and effort; rattle "
             "space, tire contact, force and slew limits; W on the road velocity."),
     )
+
+
+# The study's settings (``ccd study quarter_car``): the defaults of every method; the plant is
+# linear, so the certified run's back-off calibration has nothing to size (docs page).
+STUDY: dict = {}
 
 
 register("quarter_car", make)

@@ -75,8 +75,10 @@ class Search(Protocol):
     def minimize(self, evaluate_block: BlockFunction, start: np.ndarray, lb: np.ndarray,
                  ub: np.ndarray, budget: int, seed: int, *, stop_if_feasible: bool = False,
                  extreme_barrier: bool = False) -> SearchOutcome:
-        """Minimise; ``stop_if_feasible``: stop at the first feasible point;
-        ``extreme_barrier``: the violation is 0/1 and infeasible points are discarded.
+        """Minimise.
+
+        ``stop_if_feasible``: stop at the first feasible point; ``extreme_barrier``: the
+        violation is 0/1 and infeasible points are discarded.
         """
 
 
