@@ -198,3 +198,21 @@ def test_linearization_of_a_dae_map_is_built_from_mx():
     assert lin.n_out() == 12 and not PLANTS["idas"].F.is_a("SXFunction")
     assert PLANTS["rk4"].F.is_a("SXFunction") and PLANTS["collocation"].F.is_a("SXFunction")
     assert isinstance(ca.Function, type)
+
+
+def test_an_output_cost_in_the_inner_mpc_follows_the_named_row():
+    """output_cost: a quadratic stage cost on a named row beside the effort cost. Weighting
+    the mass-spring-damper's position lowers the design run's sum of q^2; a bad name or the
+    NLP reference are errors."""
+    runpy.run_path(str(ROOT / "examples" / "new_plant.py"), run_name="example")
+    pr = ccd.problems.get("msd")
+    z = np.array([25.5, 0.2, 0.0, 0.0, 0.0])
+    runs = {w: Evaluator(pr, RCCDOptions.of(output_cost=None if w is None else {"q": w}))
+            .evaluate(z, record=True) for w in (None, 10.0, 50.0)}
+    assert all(r.feasible for r in runs.values())
+    sq = {w: float(np.sum(r.x[:, 0] ** 2)) for w, r in runs.items()}
+    assert sq[None] > 1.2 * max(sq[10.0], sq[50.0])  # measured: 0.0211 against 0.0137
+    with pytest.raises(ccd.UnknownNameError, match="output_cost row 'qq'"):
+        Evaluator(pr, RCCDOptions.of(output_cost={"qq": 1.0}))
+    with pytest.raises(ccd.ProblemDefinitionError, match="output_cost"):
+        ccd.solve(pr, method="rccd", output_cost={"q": -1.0})

@@ -48,11 +48,15 @@ class RobustQP:
         Compile the row construction to C (``ccd.compile``).
     time_varying : bool
         One linear model per horizon step around a plan (``linearization="trajectory"``).
+    row_cost : ndarray (n_rows,), optional
+        Weights of a quadratic cost on the rows' nominal predicted values (the robust MPC's
+        ``output_cost``): J = sum c_i' R c_i + sum_r q_r (z_r / scale_r)^2, with z_r at the
+        centre of W; the QP's Hessian and gradient then vary with the step.
     """
 
     def __init__(self, problem: Problem, rows: RowLayout, horizon: int, R_cost: np.ndarray,
                  w_c: np.ndarray, w_r: np.ndarray, with_qp: bool, compile: bool,
-                 time_varying: bool = False) -> None:
+                 time_varying: bool = False, row_cost: np.ndarray | None = None) -> None:
         self.problem, self.rows, self.N = problem, rows, horizon
         self.w_c, self.w_r = w_c, w_r
         self.H = np.diag(np.tile(2.0 * R_cost, horizon))
@@ -90,15 +94,24 @@ class RobustQP:
             offset += v.numel()
         # the QP reads A, lba and max(uba, lba) straight from this output (an empty band,
         # lba > uba, is reported through the gap; the QP stays well-posed)
-        outs = ca.Function("rmpc_rows", inputs, [ca.vec(ca.densify(A)), lba, ca.fmax(uba, lba),
-                                                 lba - uba])(*sym_in)
+        outputs = [ca.vec(ca.densify(A)), lba, ca.fmax(uba, lba), lba - uba]
+        self.variable_cost = row_cost is not None and bool(np.any(row_cost))
+        if self.variable_cost:  # H = H_R + 2 Zq' Q Zq, g = 2 Zq' Q z_q (nominal rows, scaled)
+            sel = np.flatnonzero(row_cost)
+            q = ca.DM(row_cost[sel] / rows.scale[sel] ** 2)
+            Zq = Zc[sel.tolist(), :]
+            zq = shift[sel.tolist()]
+            H = ca.DM(self.H) + 2 * ca.mtimes([Zq.T, ca.diag(q), Zq])
+            outputs += [ca.vec(ca.densify(H)), ca.densify(2 * ca.mtimes(Zq.T, q * zq))]
+        outs = ca.Function("rmpc_rows", inputs, outputs)(*sym_in)
         rows_fn = ca.Function("rmpc_rows_flat", [flat_in], [ca.vertcat(*outs)]).expand()
         if compile:
             from ccd.compile import compiled
             rows_fn = compiled(rows_fn)
         self._fn = FlatCall(rows_fn)
         self._in = flat_slices([v.numel() for v in inputs])
-        self._out = flat_slices([n_rows * n_var, n_rows, n_rows, n_rows])
+        self._out = flat_slices([n_rows * n_var, n_rows, n_rows, n_rows]
+                                + ([n_var * n_var, n_var] if self.variable_cost else []))
 
     def args(self, values: dict) -> list:
         """Return the step parameters in the order of the compiled functions."""
@@ -119,7 +132,8 @@ class RobustQP:
         if not self.with_qp:
             return None
         out = self._fn.output
-        return QPSolver(self.H, self.n_rows, *(out[sl] for sl in self._out[:3]))
+        cost = [out[sl] for sl in self._out[4:]] if self.variable_cost else [None, None]
+        return QPSolver(self.H, self.n_rows, *(out[sl] for sl in self._out[:3]), *cost)
 
     def tighten(self, args: list, n_active: int, terminal_step: int, row_lb: np.ndarray,
                 row_ub: np.ndarray, t_margin: np.ndarray, t_shift: np.ndarray
@@ -130,8 +144,16 @@ class RobustQP:
                          self._in, strict=True):
             z[sl] = np.ravel(a, order="F")
         self._fn.trigger()
-        A, lba, uba, gap = (self._fn.output[sl] for sl in self._out)
+        A, lba, uba, gap = (self._fn.output[sl] for sl in self._out[:4])
         return A.reshape((self.n_rows, self.n_var), order="F"), lba, uba, gap
+
+    def cost(self) -> tuple[np.ndarray, np.ndarray]:
+        """The QP's Hessian and gradient of the last :meth:`tighten` (constant without an
+        output cost: then H and 0)."""
+        if not self.variable_cost:
+            return self.H, np.zeros(self.n_var)
+        H, g = (self._fn.output[sl] for sl in self._out[4:])
+        return H.reshape((self.n_var, self.n_var), order="F"), g
 
     def row_maps(self, args: list) -> tuple[np.ndarray, ...]:
         """(Z_c, z_0, Z_w, Z_e, Z_u) as numpy (matrices 2-D, z_0 1-D); for checks and tests."""
@@ -182,7 +204,8 @@ class QPSolver:
     """
 
     def __init__(self, H: np.ndarray, n_rows: int, a: np.ndarray | None = None,
-                 lba: np.ndarray | None = None, uba: np.ndarray | None = None) -> None:
+                 lba: np.ndarray | None = None, uba: np.ndarray | None = None,
+                 h: np.ndarray | None = None, g: np.ndarray | None = None) -> None:
         n_var = H.shape[0]
         with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
             self.fn = ca.conic("rmpc", "qpoases", {
@@ -193,7 +216,8 @@ class QPSolver:
         # a, lba, uba: views of the rows function's output buffer when given (no copy)
         self.bound = a is not None
         self.arrays = {
-            "h": np.asarray(H, float).ravel(order="F").copy(), "g": np.zeros(n_var),
+            "h": np.asarray(H, float).ravel(order="F").copy() if h is None else h,
+            "g": np.zeros(n_var) if g is None else g,
             "a": np.zeros(n_rows * n_var) if a is None else a,
             "lba": np.zeros(n_rows) if lba is None else lba,
             "uba": np.zeros(n_rows) if uba is None else uba,

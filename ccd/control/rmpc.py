@@ -91,6 +91,12 @@ class RMPCOptions(ControllerOptions):
         horizon; still one QP per step. The feedback gain is the LQR gain of the first
         point's model. What linearisation error remains is the back-off's to cover
         (``calibrate``; docs/robust-mpc.md).
+    output_cost : mapping name -> float, optional
+        A quadratic stage cost on named rows, added to the effort cost: sum over the horizon
+        of q (y / scale)^2 for each named row group y (a state, an input, ``"path NAME"``, an
+        algebraic state; scale as the rows': a state's range, ...), at the centre of W. So
+        closed-loop performance (a body's acceleration, a temperature's deviation) enters the
+        controller as well as the design. Default none: the paper's effort cost alone.
     compile : bool, optional
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``).
         Default None: when a C compiler is found, unless the environment sets
@@ -110,6 +116,7 @@ class RMPCOptions(ControllerOptions):
     backoff: Mapping[str, float | tuple[float, float]] | None = None
     compile: bool | None = None
     linearization: Literal["step", "trajectory"] = "step"
+    output_cost: Mapping[str, float] | None = None
 
     def check(self) -> None:
         """Back-off values: a float >= 0 or a pair of them."""
@@ -121,6 +128,10 @@ class RMPCOptions(ControllerOptions):
                     raise ProblemDefinitionError(
                         f"option {name}[{key!r}] = {value!r}; expected a number > 0 (R must "
                         "be positive definite).")
+        for key, value in dict(self.output_cost or {}).items():
+            if not value >= 0:
+                raise ProblemDefinitionError(
+                    f"option output_cost[{key!r}] = {value!r}; expected a number >= 0.")
         for key, value in dict(self.lqr_q or {}).items():
             if value < 0:
                 raise ProblemDefinitionError(
@@ -218,14 +229,25 @@ class RobustMPC:
         self.R_cost = weights(problem, "inputs", opt.cost_r, self.u_range, opt.bryson, "cost_r")
         self.w_c = 0.5 * (problem.w_lb + problem.w_ub)
         self.w_r = 0.5 * (problem.w_ub - problem.w_lb)
+        groups = row_groups(problem)
+        for key in dict(opt.output_cost or {}):
+            if key not in groups or key.startswith(("rate ", "terminal ")):
+                raise unknown_name("output_cost row", key, [g for g in groups if not
+                                                             g.startswith(("rate ", "terminal "))])
+        cost = dict(opt.output_cost or {})
         self.rows = row_layout(problem, self.N, self.x_range, self.u_range,
-                               opt.backoffs(problem))
+                               opt.backoffs(problem), keep=frozenset(cost))
+        row_cost = np.array([cost.get(g, 0.0) for g in self.rows.groups]) if cost else None
         self.lqr = LQRGain(problem.n_x, problem.n_u, self.Q, self.R, self.x_range,
                            self.u_range, self.compile)
         self.time_varying = opt.linearization == "trajectory"
         self.qp = RobustQP(problem, self.rows, self.N, self.R_cost, self.w_c, self.w_r,
                            with_qp=opt.solver == "qpoases", compile=self.compile,
-                           time_varying=self.time_varying)
+                           time_varying=self.time_varying, row_cost=row_cost)
+        if row_cost is not None and opt.solver == "ipopt":
+            raise ProblemDefinitionError(
+                "option output_cost needs solver='qpoases' (the NLP reference minimises the "
+                "effort cost only).")
         self._nlp = None
         if opt.solver == "ipopt":
             from ccd.control.rmpc_nlp import RobustMPCNLP
@@ -332,7 +354,7 @@ class RobustMPC:
         c0 = C[: pr.n_u]
         outcome = StepOutcome(True, "", u_e + c0, c0, K, x, u_e,
                               {"status": status, "violation": viol, "n_controllable": n_c,
-                               "cost": float(C @ (self.qp.H / 2) @ C), "C": C})
+                               "cost": self._cost(C), "C": C})
         tube = state.tube
         if tube is not None:
             tube = self._next_tube(tube, lin, K, (x, u_e + c0, d_e, p))
@@ -343,6 +365,11 @@ class RobustMPC:
         return outcome, RMPCState(decomposition=dec, tube=tube, qp=state.qp, plan=plan)
 
     # ------------------------------------------------------------------ helpers
+    def _cost(self, C) -> float:
+        """The QP's objective at C (without the output cost's constant)."""
+        H, g = self.qp.cost()
+        return float(C @ (H / 2) @ C + g @ C)
+
     def _plan(self, k, x, u_prev, preview, p, plan):
         """Linearisations along the plan.
 

@@ -52,6 +52,11 @@ class RowLayout:
         """Number of rows."""
         return int(self.lb.size)
 
+    @property
+    def groups(self) -> tuple[str, ...]:
+        """Each row's group (:func:`row_groups`): its label without the horizon index."""
+        return tuple(label.rsplit("[", 1)[0] for label in self.labels)
+
     def inactive(self, n_active: int, terminal_step: int = -1) -> np.ndarray:
         """Mask of the rows not imposed at this step.
 
@@ -76,11 +81,12 @@ def row_groups(problem: Problem) -> tuple[str, ...]:
 
 
 def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.ndarray,
-               backoff: dict[str, tuple[float, float]] | None = None) -> RowLayout:
+               backoff: dict[str, tuple[float, float]] | None = None,
+               keep: frozenset[str] = frozenset()) -> RowLayout:
     """Rows of a horizon: every finite bound of states, inputs, rates, path and terminal rows.
 
     ``backoff`` maps a row group (:func:`row_groups`) to (lower, upper) tightenings in the
-    row's units.
+    row's units. Groups in ``keep`` get rows even without a finite bound (for a cost on them).
     """
     backoff = backoff or {}
     du = problem.du_max
@@ -106,7 +112,7 @@ def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.
         for kind, names, lo, hi, scale in groups:
             step = i + 1 if kind in (0, 4) else i
             for j, name in enumerate(names):
-                if not (np.isfinite(lo[j]) or np.isfinite(hi[j])):
+                if not (np.isfinite(lo[j]) or np.isfinite(hi[j]) or name in keep):
                     continue
                 b_lo, b_hi = backoff.get(name, (0.0, 0.0))
                 for key, v in zip(cols, (kind, j, step, lo[j] + b_lo, hi[j] - b_hi, scale[j]),
