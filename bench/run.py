@@ -259,6 +259,128 @@ def certified_start(out: dict) -> None:
             "draws_violating": ccd.robustness(r, n=1000, seed=0).summary()["violating"]}
 
 
+def _noop(x):
+    return x
+
+
+def _spin(_):
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(3_000_000):
+        s += i * i
+    return time.perf_counter() - t0
+
+
+def machine_scaling(processes: int) -> float:
+    """Throughput of `processes` CPU-bound processes over one, measured now (the machine is
+    shared: what it gives at the moment bounds every speed-up measured beside it)."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    ratios = []
+    for _ in range(3):
+        with ctx.Pool(1) as pool:
+            one = pool.map(_spin, [0])[0]
+        with ctx.Pool(processes) as pool:
+            many = pool.map(_spin, range(processes))
+        ratios.append(processes * one / max(many))
+    return statistics.median(ratios)
+
+
+@section
+def dask(out: dict) -> None:
+    """ccd.parallel: a sweep of 8 small rCCD runs serial / local pool / Dask LocalCluster, a
+    10^5-draw certificate on 1 vs 2 Dask workers, rCCD blocks on Dask, the per-task overhead."""
+    import logging
+    import tempfile
+
+    import distributed
+
+    from ccd.parallel import DaskExecutor
+
+    def cluster(n):
+        c = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                     silence_logs=logging.ERROR)
+        return c, distributed.Client(c)
+
+    grid = {"w_scale": [0.5, 0.75, 1.25, 1.5], "controller.horizon": [5, 10]}
+    options = {"max_evals": 120, "start": "midpoint"}
+    cores = os.cpu_count() or 1
+    probes = {"start": machine_scaling(cores)}
+    out["machine_scaling"] = probes  # throughput of `cores` busy processes over one, now
+    t0 = time.perf_counter()
+    c2, client2 = cluster(cores)
+    out["dask_localcluster_start_s"] = time.perf_counter() - t0
+    try:
+        times, objectives = {}, {}
+        for label, kw in (("serial", {"workers": 1}), ("local", {"workers": cores}),
+                          ("dask", {"executor": client2})):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                done = ccd.sweep("dual_tank", "rccd", grid=grid, options=options, out=tmp,
+                                 draws=0, progress=False, **kw)
+                times[label] = time.perf_counter() - t0
+                assert done.complete, done.text()  # noqa: S101
+                objectives[label] = [r["objective"] for r in done.runs]
+        out["sweep_8_runs_s"] = times
+        out["sweep_speedup_local_over_serial"] = times["serial"] / times["local"]
+        out["sweep_speedup_dask_over_serial"] = times["serial"] / times["dask"]
+        out["sweep_dask_overhead_over_local"] = times["dask"] / times["local"] - 1
+        out["sweep_same_designs"] = objectives["serial"] == objectives["local"] \
+            == objectives["dask"]
+        probes["after_sweeps"] = machine_scaling(cores)
+        # per-task overhead: no-op tasks through ccd.parallel on the Dask executor
+        ex = DaskExecutor(client2)
+        ex.map(_noop, list(range(20)))
+        n = 400
+        t0 = time.perf_counter()
+        ex.map(_noop, list(range(n)))
+        out["dask_task_overhead_ms"] = (time.perf_counter() - t0) / n * 1e3
+        t0 = time.perf_counter()
+        for i in range(50):
+            ex.map(_noop, [i])
+        out["dask_task_roundtrip_ms"] = (time.perf_counter() - t0) / 50 * 1e3
+        # rCCD's blocks of evaluations: local pool against the Dask workers
+        problem = ccd.problems.get("dual_tank")
+        rk = {"max_evals": 96, "start": "midpoint"}
+        t0 = time.perf_counter()
+        a = ccd.solve(problem, method="rccd", workers=cores, **rk)
+        t_local = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        b = ccd.solve(problem, method="rccd", executor=client2, **rk)
+        t_dask = time.perf_counter() - t0
+        out["rccd_96evals_local_s"], out["rccd_96evals_dask_s"] = t_local, t_dask
+        out["rccd_dask_over_local_time"] = t_dask / t_local
+        out["rccd_same_design"] = bool(a.objective == b.objective and np.array_equal(a.p, b.p))
+        # the certificate: 10^5 draws in chunks on 1 and on 2 Dask workers
+        design = ccd.solve(problem, method="olccd")
+        probes["before_certificates"] = machine_scaling(cores)
+        t0 = time.perf_counter()
+        two = ccd.robustness(design, n=100_000, seed=0, executor=client2)
+        t_two = time.perf_counter() - t0
+    finally:
+        client2.close()
+        c2.close()
+    c1, client1 = cluster(1)
+    try:
+        t0 = time.perf_counter()
+        one = ccd.robustness(design, n=100_000, seed=0, executor=client1)
+        t_one = time.perf_counter() - t0
+    finally:
+        client1.close()
+        c1.close()
+    probes["after_certificates"] = machine_scaling(cores)
+    out["certificate_1e5_dask_1worker_s"] = t_one
+    out[f"certificate_1e5_dask_{cores}workers_s"] = t_two
+    out["certificate_speedup_workers"] = t_one / t_two
+    out["certificate_same_report"] = bool(
+        one.share_violating == two.share_violating and one.worst == two.worst
+        and np.array_equal(one.worst_per_draw, two.worst_per_draw))
+    t0 = time.perf_counter()
+    ccd.robustness(design, n=100_000, seed=0)  # the single call of before, in this process
+    out["certificate_1e5_single_call_s"] = time.perf_counter() - t0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", action="append", choices=sorted(SECTIONS))

@@ -31,10 +31,12 @@ from ccd.model.problem import Problem, Signal
 from ccd.plot import plot
 from ccd.result import Result, Schedule, Status, load
 from ccd.search import register_search
+from ccd.study import study  # the function (the module stays in sys.modules)
+from ccd.sweep import sweep  # the function (the module stays in sys.modules)
 
 __all__ = [
     "__version__", "solve", "load", "simulate", "robustness", "adversarial", "method_names",
-    "plot", "register_controller", "register_search",
+    "plot", "register_controller", "register_search", "sweep", "study",
     "problems", "Problem", "Signal", "Result",
     "Schedule", "Status", "CCDError", "ProblemDefinitionError", "UnknownNameError",
     "SolverFailure", "NotStabilizableError",

@@ -5,6 +5,7 @@
     ccd show FILE                                 print a saved design
     ccd simulate FILE --profile NAME              deploy a design, print its constraint report
     ccd certify FILE [--draws N]                  robustness draws and the adversarial check
+    ccd sweep PROBLEM --grid K=V1,V2 --out DIR    one run per grid point (docs/scaling.md)
     ccd plot FILE... [--profile NAME] [--out PNG] every state, input and disturbance
     ccd reproduce --out DIR                       the paper's reproduction (make run)
 
@@ -102,7 +103,10 @@ def _cmd_solve(args) -> int:
     from ccd.report import design_table
     from ccd.result import Status, check_locked, check_writable
     options = _options(args.option)
-    for key in ("workers", "max_evals", "seed", "checkpoint", "checkpoint_every", "resume"):
+    if getattr(args, "scheduler", None) is not None:
+        args.executor = args.scheduler
+    for key in ("workers", "max_evals", "seed", "checkpoint", "checkpoint_every", "resume",
+                "executor"):
         value = getattr(args, key, None)
         if value is not None:
             if key in options:
@@ -198,16 +202,71 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_certify(args) -> int:
     import ccd
-    from ccd.analysis.robustness import MAX_DRAWS
+    from ccd.analysis.robustness import MAX_CHUNKED_DRAWS, MAX_DRAWS
     from ccd.options import check_number
-    check_number("--draws", args.draws, int, lo=1, hi=MAX_DRAWS)
+    from ccd.parallel import check_executor, opened
+    chunked = args.scheduler is not None or args.workers is not None or args.chunk is not None
+    check_number("--draws", args.draws, int, lo=1, hi=MAX_CHUNKED_DRAWS if chunked
+                 else MAX_DRAWS)
     check_number("--seed", args.seed, int, lo=0, hi=2**63 - 1)
+    if args.chunk is not None:
+        check_number("--chunk", args.chunk, int, lo=1, hi=MAX_DRAWS)
+    check_executor(args.scheduler, "--scheduler", workers=args.workers)
     result, problem = _judged(args)
-    rob = ccd.robustness(result, n=args.draws, seed=args.seed, problem=problem)
+    if args.scheduler is None and args.workers is None:
+        rob = ccd.robustness(result, n=args.draws, seed=args.seed, problem=problem,
+                             chunk=args.chunk)
+    else:
+        with opened(args.scheduler, workers=args.workers) as ex:
+            rob = ccd.robustness(result, n=args.draws, seed=args.seed, problem=problem,
+                                 executor=ex, chunk=args.chunk)
     adv = ccd.adversarial(result, problem=problem)
     print(rob.text())  # every row, each kind, the objective over the draws
     print(adv.text())  # every row's tube extremes; the rows left, in their units
     ok = rob.worst <= rob.threshold and not adv.excess  # excess: above the rounding tolerance
+    return 0 if ok else 1
+
+
+def _grid(pairs: list[str] | None) -> dict:
+    """``KEY=V1,V2,...`` (each a JSON value or a plain word) or ``KEY=[JSON list]``."""
+    out: dict = {}
+    for pair in pairs or []:
+        if "=" not in pair or not pair.split("=", 1)[0].strip():
+            raise CCDError(f"--grid {pair!r} is not KEY=V1,V2,... (e.g. --grid "
+                           "w_scale=0.5,1,2).")
+        key, text = (part.strip() for part in pair.split("=", 1))
+        if key in out:
+            raise CCDError(f"--grid {key} is given twice; give it once.")
+        values = None
+        if text.startswith("["):
+            try:
+                values = json.loads(text)
+            except json.JSONDecodeError:
+                values = None
+        if not isinstance(values, list):
+            values = [_parse_value(v.strip(), key, "--grid") for v in text.split(",")]
+        out[key] = values
+    return out
+
+
+def _cmd_sweep(args) -> int:
+    import ccd
+    from ccd import signals
+    executor, scheduler = ("dask", None) if args.scheduler == "dask" else (None, args.scheduler)
+    done = ccd.sweep(args.problem, args.method, grid=_grid(args.grid),
+                     options=_options(args.option), out=args.out,
+                     overrides=_options(args.set, "--set"), executor=executor,
+                     scheduler=scheduler, workers=args.workers, draws=args.draws,
+                     progress=not args.quiet)
+    print(done.text())
+    print(f"{done.count('done')}/{len(done.runs)} runs done; wrote {done.index}"
+          + (f" and {done.figure}" if done.figure else ""))
+    if done.interrupted:
+        print(f"ccd: sweep stopped by {done.interrupted}; the runs done are saved (run the "
+              "same command again to go on)", file=sys.stderr)
+        return signals.exit_code(done.interrupted)
+    ok = done.complete and all(r.get("result_status") in ("success", "budget")
+                               for r in done.runs)
     return 0 if ok else 1
 
 
@@ -279,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rccd: evaluations between two writes of the checkpoint (50)")
     p.add_argument("--resume", metavar="FILE",
                    help="rccd: continue the run checkpointed in FILE (same problem, options)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="rccd: evaluate on the Dask scheduler at tcp://HOST:PORT ('dask': a "
+                   "LocalCluster of --workers processes)")
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("show", help="print a saved design")
@@ -296,8 +358,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run the draws in chunks on the Dask scheduler at tcp://HOST:PORT "
+                   "('dask': a LocalCluster)")
+    p.add_argument("--workers", type=int, help="run the draws in chunks on N local processes")
+    p.add_argument("--chunk", type=int, help="draws per chunk (default n/16, 100 to 2000)")
     _judge_flags(p)
     p.set_defaults(func=_cmd_certify)
+
+    p = sub.add_parser("sweep", help="one run per point of a grid of overrides and options")
+    p.add_argument("problem", help="as for solve")
+    p.add_argument("--method", default="rccd", help="olccd or rccd (default rccd)")
+    p.add_argument("--grid", action="append", metavar="KEY=V1,V2,...", required=True,
+                   help="a problem override or a method option and its values, repeatable "
+                   "(the cartesian product is run)")
+    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
+                   help="method option of every run (JSON value), repeatable")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="problem override of every run (JSON value), repeatable")
+    p.add_argument("--out", required=True, help="folder: a design per point, sweep.json, "
+                   "sweep.png (a sweep there already is resumed)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run on the Dask scheduler at tcp://HOST:PORT ('dask': a LocalCluster)")
+    p.add_argument("--workers", type=int, help="local processes (default: the cores)")
+    p.add_argument("--draws", type=int, default=1000,
+                   help="robustness draws certifying each design (default 1000; 0: none)")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("plot", help="plot the states, inputs and disturbances of designs")
     p.add_argument("files", nargs="+", metavar="FILE", help="saved designs, overlaid")

@@ -391,7 +391,9 @@ def table_markdown(summary: dict, results: dict) -> str:
         for key, label, _ in DESIGNS:
             if key in hb:
                 e = hb[key]
-                lines.append(f"| {label} | {e['objective']:.6g} ({e['status']}) | "
+                value = (f"{e['objective']:.6g}" if e["status"] in ("success", "budget")
+                         else f"none ({e['status']})")
+                lines.append(f"| {label} | {value} | "
                              f"{_pct(e.get('hardware_share'))} | "
                              f"{_pct(e.get('controller_share'))} |")
     shown = [results[k] for k, _, _ in DESIGNS if k in results]

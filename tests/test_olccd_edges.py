@@ -17,7 +17,7 @@ import ccd
 from ccd import Problem, Signal
 from ccd.methods.olccd import _clip_to_bounds
 from ccd.model.plant import one_step_map, path_function, rollout
-from ccd.transcription.multiple_shooting import MultipleShooting, TranscriptionSolution
+from ccd.transcription import ScenarioShooting, TranscriptionSolution
 
 
 def _cart(x, u, d, p):
@@ -182,7 +182,7 @@ def test_clip_to_bounds_repairs_any_iterate():
     problem = two_sided_actuator()
     n = problem.n_steps
     F = one_step_map(problem)
-    guess = MultipleShooting(problem, F, problem.d_nominal).default_guess()
+    guess = ScenarioShooting(problem, F, [problem.d_nominal]).default_guess()
     u = np.full((n, 1), 7.0)
     u[3] = -math.inf
     sol = TranscriptionSolution(

@@ -18,6 +18,14 @@ scales it: states, inputs, algebraic states and terminal rows by their ranges
 (``ccd.control.scaling.signal_ranges``), rates by 2 du_max, path rows by the sum of the input
 ranges.
 
+Chunks (``chunk=``, ``executor=``: ``ccd.parallel``, docs/scaling.md). The draws can be split
+into chunks run in parallel on local processes or Dask workers. Draw i then comes from its own
+generator, ``numpy.random.SeedSequence(seed).spawn(n)[i]``, so the draws, and the report,
+depend on the seed and n alone: not on the chunk size, the number of workers or which worker
+ran which chunk. This is another sample of the same distribution than the single call's (one
+generator for all draws, ``draw_uncertainty``), which stays the default: without ``chunk`` and
+``executor`` the report is what it always was for a seed.
+
 Beside robust feasibility the report gives robust performance: the objective
 J = J_design(p, x_0) + sum_k L tau + Phi on each draw's run (``ccd.model.cost``), its mean and
 worst, and the share of the draws whose J exceeds the nominal run's by more than 1 %.
@@ -50,7 +58,7 @@ from ccd.result import Result
 __all__ = ["robustness", "RobustnessReport", "ObjectiveSpread", "ConstraintRows", "RowBlock",
            "ROW_KINDS", "draw_uncertainty", "rollout_many", "rollout_policy", "rollout_law",
            "raw_inputs", "deployed_policy", "batch_map", "state_excess", "state_ranges",
-           "loads", "run_objectives"]
+           "loads", "run_objectives", "draw_range", "default_chunk", "MAX_CHUNKED_DRAWS"]
 
 ROW_KINDS = ("state", "input", "rate", "path", "algebraic", "terminal")
 SIDES = ("lower", "upper")
@@ -58,6 +66,9 @@ SIDES = ("lower", "upper")
 
 MAX_DRAWS = 100_000  # draws of one call: the rollouts hold n x (n_steps + 1) x n_x floats
 # (400 MB for the dual tank's 100 steps at this many); more draws are more calls
+MAX_CHUNKED_DRAWS = 1_000_000  # draws in chunks: each chunk's rollouts are held, then dropped
+CHUNK = 2000        # draws per chunk at most, by default
+MIN_CHUNK = 100     # draws per chunk at least, by default (n / 16 in between)
 
 
 def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
@@ -73,22 +84,41 @@ def draw_uncertainty(problem: Problem, n: int, seed: int = 0, max_hold: int = 20
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ProblemDefinitionError(f"n = {n!r}; expected an int >= 1 (number of draws).")
     rng = np.random.default_rng(seed)
-    n_steps, n_d = problem.n_steps, problem.n_d
-    lb, ub = problem.w_lb, problem.w_ub
     kind = np.where(np.arange(n) % 2 == 0, "vertex", "uniform")
-    w = np.empty((n, n_steps, n_d))
+    w = np.empty((n, problem.n_steps, problem.n_d))
     for i in range(n):
-        for j in range(n_d):
-            k = 0
-            while k < n_steps:
-                hold = int(rng.integers(1, max_hold + 1))
-                if kind[i] == "vertex":
-                    value = lb[j] if rng.random() < 0.5 else ub[j]
-                else:
-                    value = rng.uniform(lb[j], ub[j])
-                w[i, k:k + hold, j] = value
-                k += hold
+        _fill(rng, kind[i] == "vertex", w[i], problem.w_lb, problem.w_ub, max_hold)
     return w, kind
+
+
+def draw_range(problem: Problem, seed: int, start: int, stop: int, max_hold: int = 20
+               ) -> np.ndarray:
+    """Draw the chunked draws start .. stop - 1 (module docstring), w (stop - start, n, n_d).
+
+    Draw i comes from ``SeedSequence(seed).spawn(n)[i]`` (for any n > i), of the kind
+    ``"vertex"`` for an even i and ``"uniform"`` for an odd one, as :func:`draw_uncertainty`.
+    """
+    w = np.empty((stop - start, problem.n_steps, problem.n_d))
+    for i in range(start, stop):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i,)))
+        _fill(rng, i % 2 == 0, w[i - start], problem.w_lb, problem.w_ub, max_hold)
+    return w
+
+
+def _fill(rng, vertex: bool, w: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+          max_hold: int) -> None:
+    """Fill one draw w (n_steps, n_d), channel by channel, with random holds."""
+    n_steps, n_d = w.shape
+    for j in range(n_d):
+        k = 0
+        while k < n_steps:
+            hold = int(rng.integers(1, max_hold + 1))
+            if vertex:
+                value = lb[j] if rng.random() < 0.5 else ub[j]
+            else:
+                value = rng.uniform(lb[j], ub[j])
+            w[k:k + hold, j] = value
+            k += hold
 
 
 def loads(problem: Problem, D: np.ndarray) -> np.ndarray:
@@ -122,8 +152,13 @@ def _excess(v: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, 
 
 
 def batch_map(F, n_draws: int):
-    """Map the one-step map over n_draws columns (threads for large batches)."""
-    threads = os.cpu_count() or 1
+    """Map the one-step map over n_draws columns (threads for large batches).
+
+    Inside a task on a worker (``ccd.parallel.in_worker``) the map is serial: the workers
+    are the parallelism there.
+    """
+    from ccd.parallel import in_worker
+    threads = 1 if in_worker() else os.cpu_count() or 1
     if threads > 1 and n_draws >= 64:  # small batches: threads cost more than they save
         return F.map(n_draws, "thread", threads)
     return F.map(n_draws)
@@ -512,8 +547,8 @@ class RobustnessReport:
 
 
 def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 1e-3,
-               problem: Problem | None = None, profile: np.ndarray | None = None
-               ) -> RobustnessReport:
+               problem: Problem | None = None, profile: np.ndarray | None = None,
+               executor=None, chunk: int | None = None) -> RobustnessReport:
     """Certify a design over n seeded disturbance realisations inside W.
 
     Every constraint row is checked on every draw and the objective's distribution over the
@@ -533,6 +568,14 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
         Default: rebuilt from the result's registry name and overrides.
     profile : ndarray (n_steps, n_d), optional
         The planned profile the uncertainty is added to (default: the design's own).
+    executor : None, str, Executor, concurrent.futures.Executor or distributed.Client
+        Run the draws in chunks there (``ccd.parallel``): ``"local"`` (local processes),
+        ``"dask"`` (a LocalCluster), ``"tcp://HOST:PORT"`` (a running scheduler), or an
+        executor (left open). The chunked draws are seeded per draw (module docstring).
+    chunk : int, optional
+        Draws per chunk (default: n / 16, between 100 and 2000). Given without an
+        executor, the chunks run one after the other in this process (the same report as
+        on any executor).
 
     Returns
     -------
@@ -540,13 +583,21 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
     """
     from ccd.options import check_number
     from ccd.rebuild import check_disturbance
-    n = check_number("n", n, int, lo=1, hi=MAX_DRAWS)
+    chunked = executor is not None or chunk is not None
+    n = check_number("n", n, int, lo=1, hi=MAX_CHUNKED_DRAWS if chunked else MAX_DRAWS)
     seed = check_number("seed", seed, int, lo=0, hi=2**63 - 1)
     threshold = check_number("threshold", threshold, float, lo=0.0, hi=1.0)
+    if chunk is not None:
+        chunk = check_number("chunk", chunk, int, lo=1, hi=MAX_DRAWS)
+    if executor is not None:
+        from ccd.parallel import check_executor
+        check_executor(executor, "executor")
     problem = problem_of(result, problem)
-    w, _ = draw_uncertainty(problem, n, seed)
     base = np.asarray(result.d, float) if profile is None else check_disturbance(
         problem, profile, "profile")
+    if chunked:
+        return _chunked(result, problem, base, n, seed, threshold, executor, chunk)
+    w, _ = draw_uncertainty(problem, n, seed)
     D = loads(problem, base[None, :, :] + w)
     varies = problem.has_trajectory_cost
     if varies:  # the nominal run rides along in the same batch, last
@@ -559,6 +610,12 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
     spread = ObjectiveSpread(nominal=float(J[-1]) if varies else float(J[0]),
                              values=J[:n], varies=varies)
     scaled = {key: per_key[key].max(axis=1) / scale for key, _, scale in rows.keys()}
+    return _report(rows, scaled, spread, n, seed, threshold)
+
+
+def _report(rows: ConstraintRows, scaled: dict, spread: ObjectiveSpread, n: int, seed: int,
+            threshold: float) -> RobustnessReport:
+    """Build the report from each row's scaled worst per draw (``scaled``: key -> (n,))."""
     kind_of = {key: kind for key, kind, _ in rows.keys()}
     per_draw = (np.max(np.stack(list(scaled.values())), axis=0) if scaled
                 else np.full(n, -np.inf))
@@ -581,3 +638,73 @@ def robustness(result: Result, n: int = 1000, seed: int = 0, threshold: float = 
                             failures=failures, most_failing=most, kinds=kinds,
                             worst_per_row={key: float(np.max(v)) for key, v in scaled.items()},
                             objective=spread)
+
+
+# ---------------------------------------------------------------------- chunks
+class _Chunks:
+    """What a worker keeps to run chunks of draws of one design (``ccd.parallel.Context``)."""
+
+    def __init__(self, problem: Problem, policy, p, x0, u0, base: np.ndarray) -> None:
+        self.problem, self.policy, self.base = problem, policy, base
+        self.p, self.x0, self.u0 = p, x0, u0
+        self.F = one_step_map(problem, Discretisation("rk4"))
+        self.rows = ConstraintRows(problem)
+        self._maps: dict = {}
+
+    def rollout(self, D: np.ndarray):
+        """Deploy the design under the profiles D (n, n_steps, n_d); x, u, the raw law."""
+        from ccd.parallel import in_worker
+        key = (D.shape[0], in_worker())
+        if key not in self._maps:  # one map per chunk size (the last chunk may be shorter)
+            if len(self._maps) >= 2:
+                self._maps.clear()
+            self._maps[key] = batch_map(self.F, D.shape[0])
+        return rollout_law(self.problem, self.policy, self.p, self.x0, D, F=self.F,
+                           Fm=self._maps[key])
+
+
+def _chunk(runner: _Chunks, task: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """One chunk (seed, start, stop): each row's scaled worst per draw, and J per draw."""
+    seed, start, stop = task
+    pr = runner.problem
+    D = loads(pr, runner.base[None] + draw_range(pr, seed, start, stop))
+    x, u, u_raw = runner.rollout(D)
+    rows = runner.rows
+    per_key = rows.per_key(rows.values(x, u, u_raw, D, runner.p, runner.u0))
+    scaled = np.stack([per_key[key].max(axis=1) / scale for key, _, scale in rows.keys()]) \
+        if rows.keys() else np.zeros((0, stop - start))
+    return scaled, run_objectives(pr, x, u, D, runner.p, runner.x0)
+
+
+def default_chunk(n: int) -> int:
+    """Draws per chunk for n draws: n / 16, between ``MIN_CHUNK`` and ``CHUNK``."""
+    return int(min(CHUNK, max(MIN_CHUNK, -(-n // 16))))
+
+
+def _chunked(result: Result, problem: Problem, base: np.ndarray, n: int, seed: int,
+             threshold: float, executor, chunk: int | None) -> RobustnessReport:
+    """:func:`robustness` over chunks of draws seeded per draw (module docstring)."""
+    from ccd.parallel import Context, opened
+    policy = deployed_policy(result)
+    size = chunk or default_chunk(n)
+    tasks = [(seed, a, min(a + size, n)) for a in range(0, n, size)]
+    args = (problem, policy, np.asarray(result.p, float), np.asarray(result.x0, float),
+            np.asarray(result.u0, float), base)
+    if executor is None:
+        runner = _Chunks(*args)
+        parts = [_chunk(runner, t) for t in tasks]
+    else:
+        with opened(executor) as ex:
+            parts = ex.map(_chunk, tasks, context=Context.of(_Chunks, args))
+    rows = ConstraintRows(problem)
+    stacked = np.concatenate([s for s, _ in parts], axis=1)
+    J = np.concatenate([j for _, j in parts])
+    varies = problem.has_trajectory_cost
+    nominal = float(J[0])
+    if varies:  # the nominal run alone, in this process
+        D0 = loads(problem, base)[None]
+        x, u, _ = rollout_law(problem, policy, result.p, result.x0, D0)
+        nominal = float(run_objectives(problem, x, u, D0, result.p, result.x0)[0])
+    spread = ObjectiveSpread(nominal=nominal, values=J, varies=varies)
+    scaled = {key: stacked[i] for i, (key, _, _) in enumerate(rows.keys())}
+    return _report(rows, scaled, spread, n, seed, threshold)

@@ -80,6 +80,22 @@ def row_groups(problem: Problem) -> tuple[str, ...]:
             + path_labels(problem) + tuple(f"terminal {n}" for n in problem.names("terminal_rows")))
 
 
+def _reads_no_input(problem: Problem) -> np.ndarray:
+    """Which path rows (and algebraic states) do not depend on the inputs, structurally."""
+    from ccd.model.plant import path_function
+    fn = path_function(problem)
+    n_h = fn.size1_out(0)
+    if not n_h:
+        return np.zeros(0, bool)
+    x, u = ca.SX.sym("x", problem.n_x), ca.SX.sym("u", problem.n_u)
+    d, p = ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p)
+    jac = ca.jacobian(fn(x, u, d, p), u).sparsity()
+    counts = np.zeros(n_h, int)
+    for r in jac.row():
+        counts[r] += 1
+    return counts == 0
+
+
 def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.ndarray,
                backoff: dict[str, tuple[float, float]] | None = None,
                keep: frozenset[str] = frozenset()) -> RowLayout:
@@ -108,11 +124,16 @@ def row_layout(problem: Problem, horizon: int, x_range: np.ndarray, u_range: np.
     ]
     cols: dict[str, list] = {k: [] for k in ("kind", "signal", "step", "lb", "ub", "scale")}
     labels: list[str] = []
+    fixed_now = _reads_no_input(problem)
     for i in range(horizon):
         for kind, names, lo, hi, scale in groups:
             step = i + 1 if kind in (0, 4) else i
             for j, name in enumerate(names):
                 if not (np.isfinite(lo[j]) or np.isfinite(hi[j]) or name in keep):
+                    continue
+                if kind == 3 and i == 0 and fixed_now[j]:
+                    # a path row that reads no input is fixed at the step's start: no
+                    # feedforward moves it (like a state, it is a row from step 1 on)
                     continue
                 b_lo, b_hi = backoff.get(name, (0.0, 0.0))
                 for key, v in zip(cols, (kind, j, step, lo[j] + b_lo, hi[j] - b_hi, scale[j]),

@@ -21,7 +21,7 @@ from ccd.options import Options, build
 
 __all__ = ["register_method", "method_names", "solve", "make_options", "finish", "warn_user"]
 
-BUILTIN = ("olccd", "rccd")
+BUILTIN = ("olccd", "rccd", "scenario")
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
-"""The block loop of a method that calls an outer search: the process pool, the bookkeeping.
+"""The block loop of a method that calls an outer search: the pool, the bookkeeping.
 
 :class:`BlockEvaluator` is the ``evaluate_block`` a search receives. It runs a block of
-decision vectors on a process pool (or in this process), keeps every evaluation, the best
+decision vectors on a :class:`Pool` (local processes, this process, or an executor of
+``ccd.parallel``: Dask, a ``concurrent.futures.Executor``), keeps every evaluation, the best
 feasible design so far, the trace of improvements and the closest infeasible design, and turns
 Ctrl-C into a clean stop. An exception raised inside an evaluation never ends the run: it is an
 infeasible evaluation with its reason, counted (``errors``) and reported once by the method.
@@ -24,9 +25,6 @@ in order, without being evaluated.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
-import signal
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -34,27 +32,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ccd import signals
+from ccd.errors import CCDError
+from ccd.parallel import Context, Executor, LocalPool
 
 __all__ = ["BlockEvaluator", "Pool", "ERROR_VIOLATION", "safe_evaluate", "default_workers"]
 
 ERROR_VIOLATION = 2.0  # graded violation of an evaluation that raised (worse than any step)
-
-_WORKER = None  # this worker process's evaluator, built once by the pool's initializer
-
-
-def _init_worker(make_evaluator, args) -> None:
-    global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    # SIGTERM ends a worker quietly (the parent's pool.terminate() sends it; so may a batch
-    # scheduler, to the whole process group): not the parent's handler, inherited by fork.
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    # One BLAS thread per worker: OpenBLAS threads on tiny matrices in several processes
-    # oversubscribe the cores (measured: 2 workers ran 5x slower per evaluation).
-    import scipy.linalg  # noqa: F401  (load every BLAS first: slycot bundles its own)
-    import slycot  # noqa: F401
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(1)
-    _WORKER = make_evaluator(*args)
 
 
 def safe_evaluate(evaluator, z: np.ndarray) -> tuple[float, float, int, str, bool]:
@@ -67,99 +50,66 @@ def safe_evaluate(evaluator, z: np.ndarray) -> tuple[float, float, int, str, boo
     return f, ev.violation, ev.k_fail, ev.reason, False
 
 
-def _evaluate_in_worker(z: np.ndarray):
-    return safe_evaluate(_WORKER, z)
+def _lost(exc: BaseException, z: np.ndarray):
+    """Stand for a task that failed outside its evaluation (which never raises).
 
-
-_POLL_S = 0.5         # s between two looks at the workers while a block runs
-_JOIN_S = 5.0         # s to wait for a killed worker or the pool's thread to end
-_LOST_GRACE_S = 10.0  # s a block may still take after one of its workers ended
-
-
-def _ended(exitcode: int) -> str:
-    if exitcode < 0:
-        try:
-            return f"killed by {signal.Signals(-exitcode).name}"
-        except ValueError:
-            return f"killed by signal {-exitcode}"
-    return f"exit status {exitcode}"
+    Its worker died every time it ran the point (Dask's ``KilledWorker``): an infeasible point
+    with the reason. A worker that could not build its evaluator (a ccd error): raised. The
+    executor itself went away (the scheduler lost, the client closed): the run stops as if
+    interrupted, with its best design so far.
+    """
+    if isinstance(exc, CCDError):
+        raise exc
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return np.inf, ERROR_VIOLATION, 0, f"evaluation raised {name}: {exc}", True
+    signals.request(f"the executor failed: {name}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    raise KeyboardInterrupt(name) from exc
 
 
 class Pool:
-    """A process pool whose workers each build one evaluator (``make_evaluator(*args)``).
+    """The evaluations of a search, on an executor (``ccd.parallel``).
 
-    ``workers == 1`` evaluates in this process. The pool forks where the platform can (the
-    evaluator's compiled functions are then built once per worker from the same inputs).
+    Without ``executor``: ``workers`` local processes (``workers == 1``: this process, with
+    ``local``), each building one evaluator ``make_evaluator(*args)`` when the pool starts
+    (forked where the platform can: the evaluator's compiled functions are then built once
+    per worker from the same inputs). With an ``executor`` (Dask, a
+    ``concurrent.futures.Executor``): each worker builds the evaluator on its first point and
+    keeps it for the next ones (``ccd.parallel.Context``); the executor is its owner's to
+    close.
     """
 
-    def __init__(self, workers: int, make_evaluator, args: tuple, local) -> None:
+    def __init__(self, workers: int, make_evaluator, args: tuple, local,
+                 executor: Executor | None = None) -> None:
         self.workers, self.local = workers, local
-        self._pool = None
-        self._longest = 0.0  # s, the longest block so far (the grace for a lost worker)
-        if workers > 1:
-            method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-            self._pool = mp.get_context(method).Pool(
-                workers, initializer=_init_worker, initargs=(make_evaluator, args))
+        self._executor, self._own = executor, None
+        self._context = Context.of(make_evaluator, args)
+        if executor is not None:
+            self.workers = executor.workers
+            self._context.portable  # noqa: B018  (the problem's recipe, built once, now)
+        elif workers > 1:
+            self._executor = self._own = LocalPool(workers)
+            self._own._ensure_pool(self._context)  # the workers build while the search starts
 
     def map(self, points: Sequence[np.ndarray]) -> list:
         """Evaluate points (in order); KeyboardInterrupt propagates.
 
-        A worker that dies during the block (killed by a signal of its own, the kernel's
-        out-of-memory killer) takes its point with it and the block would never complete:
-        once a worker of the block has ended and the block is still not done after a grace
-        period, the run stops as if interrupted (``ccd.signals.request``) with the reason.
+        On the local pool, a worker that dies during the block (killed by a signal of its
+        own, the kernel's out-of-memory killer) takes its point with it: once the block is
+        still not done a grace period after, the run stops as if interrupted
+        (``ccd.signals.request``) with the reason. On Dask, the scheduler runs the point
+        again on another worker; a point that killed its workers every time is infeasible.
         """
-        if self._pool is None:
+        if self._executor is None:
             return [safe_evaluate(self.local, z) for z in points]
-        workers = list(getattr(self._pool, "_pool", []))  # the processes of this block
-        t0 = time.perf_counter()
-        pending = self._pool.map_async(_evaluate_in_worker, points, chunksize=1)
-        lost_at = None
-        while True:
-            try:
-                out = pending.get(timeout=_POLL_S)
-                self._longest = max(self._longest, time.perf_counter() - t0)
-                return out
-            except mp.TimeoutError:
-                dead = [w for w in workers if w.exitcode is not None]
-                if not dead:
-                    continue
-                lost_at = lost_at or time.perf_counter()
-                if time.perf_counter() - lost_at > max(_LOST_GRACE_S, 3 * self._longest):
-                    how = _ended(dead[0].exitcode)
-                    signals.request(f"worker process {dead[0].pid} ended ({how})")
-                    raise KeyboardInterrupt(how) from None
+        return self._executor.map(safe_evaluate, list(points), context=self._context,
+                                  on_error=_lost)
 
     def close(self) -> None:
-        """End the workers, whatever state they are in.
-
-        ``multiprocessing.Pool.terminate`` hangs for ever when a worker died holding one of
-        the pool's queue locks (an idle worker waits for its next task holding the task
-        queue's lock, so a SIGTERM sent to the whole process group, as ``timeout`` does,
-        leaves it held). So the workers are stopped first (no replacement is started), killed
-        and reaped, the locks they may have held are released, and only then is the pool
-        terminated.
-        """
-        if self._pool is None:
-            return
-        pool, self._pool = self._pool, None
-        try:
-            from multiprocessing.pool import TERMINATE
-            pool._worker_handler._state = TERMINATE  # no replacement workers from now on
-            pool._change_notifier.put(None)
-            pool._worker_handler.join(_JOIN_S)
-            for w in list(pool._pool):
-                if w.exitcode is None:
-                    w.kill()
-            for w in list(pool._pool):
-                w.join(_JOIN_S)
-            for lock in (pool._inqueue._rlock, pool._outqueue._wlock):
-                lock.acquire(False)  # taken now if free; else held by a dead worker
-                lock.release()       # free either way (no live process can hold it)
-        except (AttributeError, ValueError, OSError):  # another Pool implementation
-            pass
-        pool.terminate()
-        pool.join()
+        """End the local workers, whatever state they are in (an executor given: left open)."""
+        if self._own is not None:
+            own, self._own, self._executor = self._own, None, None
+            own.close()
 
 
 @dataclass
@@ -278,4 +228,5 @@ class BlockEvaluator:
 
 def default_workers(workers: int | None) -> int:
     """Worker processes: the option, or the machine's cores."""
-    return workers or os.cpu_count() or 1
+    from ccd.parallel import default_workers as cores
+    return cores(workers)

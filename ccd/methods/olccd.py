@@ -2,7 +2,7 @@
 
 Minimises J(p, x_0) over the design p, the initial state x_0 and the whole input sequence
 U with full preview of the disturbance profile, by direct multiple shooting in CasADi Opti
-with IPOPT (``ccd.transcription.MultipleShooting``).
+with IPOPT (``ccd.transcription.ScenarioShooting`` with the one profile designed for).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from ccd.model.plant import Discretisation, one_step_map, rollout
 from ccd.model.problem import Problem
 from ccd.options import Options, as_dict, option
 from ccd.result import ProblemSummary, Result, Status, core_stats, provenance
-from ccd.transcription import MultipleShooting
+from ccd.transcription import ScenarioShooting, one_scenario
 
 log = logging.getLogger("ccd")
 
@@ -82,10 +82,10 @@ def run(problem: Problem, options: OLCCDOptions) -> Result:
     profile = problem.profile(options.profile)
     F = one_step_map(problem, options.discretisation)
     t0 = time.perf_counter()
-    ms = MultipleShooting(problem, F, profile,
+    ms = ScenarioShooting(problem, F, [profile],
                           {"max_iter": options.max_iter, "tol": options.tol, **options.ipopt})
     t_build = time.perf_counter() - t0
-    sol = ms.solve()
+    sol = one_scenario(ms.solve())
     status = Status.SUCCESS if sol.success else (
         Status.INFEASIBLE if "Infeasible" in sol.return_status else Status.FAILED)
     message = f"IPOPT: {sol.return_status}"

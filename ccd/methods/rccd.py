@@ -75,7 +75,14 @@ class RCCDOptions(Options):
     constraint : {"graded", "binary"}
         Constraint handed to the search (module docstring).
     workers : int, optional
-        Processes evaluating blocks (default: the machine's cores).
+        Processes evaluating blocks (default: the machine's cores); with ``executor="dask"``
+        the size of the LocalCluster.
+    executor : None, str, concurrent.futures.Executor or dask.distributed.Client
+        Where the blocks are evaluated (``ccd.parallel``, docs/scaling.md): None or
+        ``"local"`` (``workers`` local processes, the default), ``"dask"`` (a LocalCluster
+        started for the run), a scheduler address ``"tcp://HOST:PORT"`` (its workers; the
+        CLI's ``--scheduler``), or an executor of the caller's (left open). Each worker builds
+        its evaluator once; a seed gives the same design on any executor.
     start : {"olccd", "midpoint"}, Result or array
         Starting design: the OL CCD design (default, solved first), the middle of the bounds,
         a Result (its p, x0, u0) or a decision vector z = (p, x0, u0).
@@ -119,6 +126,7 @@ class RCCDOptions(Options):
     discretisation: Discretisation = option(default_factory=Discretisation)
     constraint: Literal["graded", "binary"] = "graded"
     workers: int | None = option(None, lo=1, hi=MAX_WORKERS)
+    executor: Any = None
     start: Any = "olccd"
     verify: bool = False
     calibrate: int | None = option(None, lo=0)
@@ -134,7 +142,7 @@ class RCCDOptions(Options):
     ALIASES: ClassVar[dict[str, str]] = {
         **{name: f"controller.{name}" for name in (
             "horizon", "tube", "solver", "bryson", "lqr_q", "lqr_r", "cost_r", "curvature",
-            "backoff", "compile", "check_tol", "linearization")},
+            "backoff", "compile", "check_tol", "linearization", "output_cost")},
         "max_evals": "search.max_evals", "seed": "search.seed",
         "block_size": "search.block_size", "frame": "search.frame",
         "min_frame": "search.min_frame", "nomad": "search.params",
@@ -142,6 +150,12 @@ class RCCDOptions(Options):
 
     def check(self) -> None:
         """Start, the calibration's need for a back-off option, the checkpoint's paths."""
+        from ccd.parallel import check_executor
+        kind = check_executor(self.executor, "option executor")
+        if self.workers is not None and kind not in ("local", "dask"):
+            raise ProblemDefinitionError(
+                f"option workers = {self.workers} with option executor = "
+                f"{self.executor!r}: the executor's own workers evaluate; give one of them.")
         if isinstance(self.start, str) and self.start not in ("olccd", "midpoint"):
             close = difflib.get_close_matches(self.start, ["olccd", "midpoint"], n=1)
             hint = f" Did you mean {close[0]!r}?" if close else ""
@@ -238,7 +252,23 @@ class RCCDOptions(Options):
         if not isinstance(self.start, str):
             out["start"] = (f"{self.start.method} result" if isinstance(self.start, Result)
                             else "decision vector")
+        if self.executor is not None and not isinstance(self.executor, str):
+            out["executor"] = type(self.executor).__name__
         return out
+
+    def for_workers(self) -> RCCDOptions:
+        """Return what a worker's evaluator needs of these options (``ccd.parallel``).
+
+        No start, executor, checkpoint or progress, and ``compile`` resolved here, so that
+        every worker evaluates as this process does.
+        """
+        controller = self.controller
+        if hasattr(controller, "compile"):
+            controller = dataclasses.replace(controller,
+                                             compile=resolve_compile(controller.compile))
+        return dataclasses.replace(self, controller=controller, start="midpoint",
+                                   executor=None, workers=None, checkpoint=None, resume=None,
+                                   progress=False)
 
 
 def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
@@ -265,6 +295,7 @@ def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
 
 
 _JOURNALS: list = []  # the checkpoint journal of the run in progress (read by _search)
+_EXECUTORS: list = []  # the executor of the run in progress, None for local processes
 
 
 def run(problem: Problem, options: RCCDOptions) -> Result:
@@ -277,7 +308,9 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
     t0 = time.perf_counter()
     options.check_problem(problem)
     journal = _journal(problem, options)
+    executor = _open_executor(options)  # before any work: a bad address fails at once
     _JOURNALS.append(journal)
+    _EXECUTORS.append(executor)
     try:
         with signals.handled():
             result = _search(problem, options)
@@ -287,6 +320,9 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
             stopped_by = signals.requested()
     finally:
         _JOURNALS.pop()
+        _EXECUTORS.pop()
+        if executor is not None:
+            executor.close()
         if journal is not None:
             journal.flush()
     extra = {}
@@ -303,13 +339,22 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
     return finish(result, options.on_failure, "rccd")
 
 
+def _open_executor(options: RCCDOptions):
+    """Return the run's executor (None: local processes per search, as built in _search)."""
+    if options.executor is None or options.executor == "local":
+        return None
+    from ccd.parallel import open_executor
+    workers = options.workers if options.executor == "dask" else None
+    return open_executor(options.executor, workers=workers)
+
+
 def _journal(problem: Problem, options: RCCDOptions):
     """Return the run's checkpoint journal (None without ``checkpoint`` or ``resume``)."""
     if options.checkpoint is None and options.resume is None:
         return None
     from ccd.checkpoint import IGNORED_OPTIONS, Journal, problem_digest, search_options
     compared = {k: v for k, v in search_options(options.effective()).items()
-                if k not in (*IGNORED_OPTIONS, "controller.compile")}
+                if k not in (*IGNORED_OPTIONS, "controller.compile", "executor")}
     header = {"problem": problem.name, "problem_digest": problem_digest(problem),
               "options": json.loads(json.dumps(compared, default=str))}
     replay = Journal.read(options.resume, header) if options.resume is not None else None
@@ -378,13 +423,16 @@ def _search(problem: Problem, options: RCCDOptions, label: str = "rccd") -> Resu
     free = lb < ub  # fixed variables (lb == ub) leave the search
     so = options.search
     search = SEARCHES.factory(SEARCHES.name_of(so))(so)
-    workers = default_workers(options.workers)
+    executor = _EXECUTORS[-1] if _EXECUTORS else None
+    workers = executor.workers if executor is not None else default_workers(options.workers)
     stats: dict = {"start": start_note, "workers": workers, "constraint": options.constraint,
                    "free_variables": int(free.sum())}
     # One BLAS thread in this process too, as in the workers: evaluations are then bitwise
     # identical whichever process runs them.
     limits = threadpool_limits(1)
-    pool = Pool(workers, Evaluator, (problem, options), evaluator)
+    pool = Pool(workers, Evaluator, (problem, options), evaluator, executor=executor)
+    if executor is not None:
+        stats["executor"] = executor.describe()
     journal = _JOURNALS[-1] if _JOURNALS else None
     bar = progress.bar(so.max_evals, label, "eval") if options.progress else None
     try:

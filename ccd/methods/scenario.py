@@ -30,7 +30,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -38,9 +38,10 @@ import numpy as np
 from ccd.control.policy import OpenLoop
 from ccd.errors import ProblemDefinitionError
 from ccd.methods import finish, register_method
-from ccd.model.plant import Discretisation, one_step_map
+from ccd.methods.olccd import OLCCDOptions
+from ccd.model.plant import one_step_map
 from ccd.model.problem import Problem
-from ccd.options import Options, as_dict, option
+from ccd.options import as_dict
 from ccd.result import ProblemSummary, Result, Status, core_stats, provenance
 from ccd.transcription.scenarios import ScenarioShooting
 
@@ -52,8 +53,8 @@ W_TOL = 1e-9  # share of W's width by which a user scenario may leave W (roundin
 
 
 @dataclass(frozen=True)
-class ScenarioOptions(Options):
-    """Options of ``ccd.solve(problem, method="scenario")``.
+class ScenarioOptions(OLCCDOptions):
+    """Options of ``ccd.solve(problem, method="scenario")``: OL CCD's, and the scenarios'.
 
     Parameters
     ----------
@@ -87,20 +88,11 @@ class ScenarioOptions(Options):
         IPOPT did not converge: return the result with its status and warn, or raise.
     """
 
-    profile: str = "nominal"
     vertices: bool = True
     scenarios: Mapping[str, Any] | None = None
     trajectory: Literal["nominal", "worst", "mean"] = "nominal"
     start: Any = "olccd"
     fixed: Any = None
-    discretisation: Discretisation = option(default_factory=Discretisation)
-    max_iter: int = option(3000, lo=1)
-    tol: float = option(1e-9, lo=0.0, lo_open=True)
-    ipopt: Mapping[str, Any] = option(default_factory=dict)
-    on_failure: Literal["warn", "raise"] = "warn"
-
-    ALIASES: ClassVar[dict[str, str]] = {"integrator": "discretisation.method",
-                                         "substeps": "discretisation.substeps"}
 
     def check(self) -> None:
         """Check the start, the fixed design and the IPOPT options by type."""
@@ -114,12 +106,11 @@ class ScenarioOptions(Options):
         if self.fixed is not None and not isinstance(self.fixed, Result):
             raise ProblemDefinitionError(
                 f"option fixed = {self.fixed!r}; expected None or a Result (its p and x0).")
-        from ccd.ipopt_options import check
-        check(self.ipopt)
+        super().check()
 
     def check_problem(self, problem: Problem) -> None:
         """Check the profile, the user scenarios and the fixed design against the problem."""
-        problem.profile(self.profile)
+        super().check_problem(problem)
         scenario_profiles(problem, self)
         for name in ("start", "fixed"):
             r = getattr(self, name)

@@ -39,7 +39,9 @@ class Costs:
         self.psi = ca.Function("psi", [x, z, p], [problem.psi(x, z, p)])
         self._L_map = self.L.map(n)
         self._Z = algebraic_function(problem)
-        self._Z_map = self._Z.map(n + 1)
+        # maps of Z by number of samples (a run stopped early has fewer), built on first use:
+        # a memo of pure functions
+        self._Z_maps: dict[int, ca.Function] = {}
 
     def samples_z(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, p) -> np.ndarray:
         """Return z at the samples (n_steps + 1, n_z) of a run.
@@ -52,7 +54,11 @@ class Costs:
         U1 = np.vstack([U, U[-1:]])
         D1 = np.vstack([D, D[-1:]])
         P = np.repeat(np.asarray(p, float).reshape(-1, 1), X.shape[0], axis=1)
-        return np.array(self._Z_map(X.T, U1.T, D1.T, P)[0]).T
+        m = X.shape[0]
+        Z_map = self._Z_maps.get(m)
+        if Z_map is None:
+            Z_map = self._Z_maps[m] = self._Z.map(m)
+        return np.array(Z_map(X.T, U1.T[:, :m], D1.T[:, :m], P)[0]).T
 
     def trajectory(self, X, Zs, U, D, p) -> float:
         """sum_k L(x_k, z_k, u_k, d_k, p) tau + Phi(x_N, z_N, p) of a whole run."""

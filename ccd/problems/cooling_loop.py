@@ -150,7 +150,7 @@ def make(*, n_steps: int = 100, dt: float = 1.0, base: float = 2.0, peak: float 
 
 # The study's settings (``ccd study cooling_loop``): RK4 with 4 substeps of 0.25 s instead of
 # 20 (the plate's fastest mode, c_p q_1 / C_plate at q_1 = 1 kg/s, is 2.1 1/s: h lambda = 0.5);
-# OL CCD's J agrees with 20 substeps to 1e-9 and solves in 4.5 s instead of 26 s (docs page).
+# OL CCD's J agrees with 20 substeps to 7e-8 and solves in 4 to 7 s, not 26 to 38 (docs page).
 STUDY: dict = {"all": {"substeps": 4}}
 
 

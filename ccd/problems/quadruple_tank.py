@@ -151,7 +151,7 @@ def make(*, n_steps: int = 80, dt: float = 5.0, low: float = 8.0, high: float = 
                    "A4": A_TANK[3], "k1": K_1, "k2": K_2},
         description=(
             "Johansson's quadruple-tank process (IEEE TCST 2000): co-design valve splits, "
-            "lower outlets and pump ratings.\n"
+            "outlets and pump ratings.\n"
             "Delivered flows inside a band around out-of-phase demand ramps; unmeasured "
             "inflows in W; square-root outflows."),
     )

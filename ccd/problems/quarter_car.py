@@ -137,9 +137,12 @@ def make(*, n_steps: int = 75, dt: float = 0.02, speed: float = 10.0, height: fl
     )
 
 
-# The study's settings (``ccd study quarter_car``): the defaults of every method; the plant is
-# linear, so the certified run's back-off calibration has nothing to size (docs page).
-STUDY: dict = {}
+# The study's settings (``ccd study quarter_car``): the paper-faithful rCCD with the paper's
+# effort cost alone; the certified run's robust MPC also weighs the body's velocity and the tire
+# deflection (output_cost, multipliers of (y / range)^2 chosen by a small sweep at a design:
+# measured there J 13.1 without, 7.7 with these; docs page). The plant is linear, so the
+# back-off calibration has nothing to size.
+STUDY: dict = {"certified": {"output_cost": {"v_s": 1000.0, "x_t": 100.0}}}
 
 
 register("quarter_car", make)

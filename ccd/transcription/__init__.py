@@ -1,5 +1,14 @@
-"""Transcriptions of optimal-control problems into NLPs (CasADi Opti)."""
+"""Transcriptions of optimal-control problems into NLPs (CasADi Opti).
 
-from ccd.transcription.multiple_shooting import MultipleShooting
+``scenarios.ScenarioShooting``: direct multiple shooting over one load profile (OL CCD) or
+several sharing one design (the clairvoyant scenario bound).
+"""
 
-__all__ = ["MultipleShooting"]
+from ccd.transcription.scenarios import (
+    ScenarioShooting,
+    ScenarioSolution,
+    TranscriptionSolution,
+    one_scenario,
+)
+
+__all__ = ["ScenarioShooting", "ScenarioSolution", "TranscriptionSolution", "one_scenario"]

@@ -4,11 +4,12 @@ One design p, one initial state x_0 and one input before the mission u_{-1} are 
 every scenario; each scenario s has its own states X^s = [x_1^s .. x_{n_t}^s] and inputs
 U^s = [u_0 .. u_{n_t-1}^s] with full preview of its own loads D^s, and the first input u_0 is
 shared (non-anticipative: at t = 0 nothing of the loads has been seen). Each scenario carries
-every constraint of the OL CCD transcription (``ccd.transcription.multiple_shooting``):
-continuity under the one-step map, state, input, rate, path, algebraic and terminal rows.
+every constraint of OL CCD (Eq. 6): continuity under the one-step map, state, input, rate,
+path, algebraic and terminal rows. Variables are scaled by the magnitude of their bounds so
+that IPOPT sees O(1) numbers (kg/s inputs are 1e-3 while temperatures are 1e1).
 
-With one scenario, the profile of OL CCD, this is OL CCD's NLP (the same variables, scaling
-and rows); ``ccd.methods.scenario`` builds the clairvoyant multi-scenario bound on it.
+With one scenario, the profile designed for, this is OL CCD's NLP (``ccd.methods.olccd``);
+``ccd.methods.scenario`` builds the clairvoyant multi-scenario bound on it.
 
 The objective is J_design(p, x_0) (with the problem's tie-break, as OL CCD minimises it) plus
 the trajectory terms of one scenario (``"nominal"``, the first), of the worst scenario
@@ -27,11 +28,50 @@ import numpy as np
 from ccd.errors import ProblemDefinitionError
 from ccd.model.plant import path_function
 from ccd.model.problem import Problem
-from ccd.transcription.multiple_shooting import _midpoint, _node_functions, _scale
 
-__all__ = ["ScenarioShooting", "ScenarioSolution", "TRAJECTORY_TERMS"]
+__all__ = ["ScenarioShooting", "ScenarioSolution", "TranscriptionSolution", "TRAJECTORY_TERMS"]
 
 TRAJECTORY_TERMS = ("nominal", "worst", "mean")
+
+
+def _scale(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """Magnitude of each variable from its bounds (1 where unbounded or zero)."""
+    mags = np.where(np.isfinite(lb), np.abs(lb), 0.0)
+    mags = np.maximum(mags, np.where(np.isfinite(ub), np.abs(ub), 0.0))
+    return np.where(mags > 0, mags, 1.0)
+
+
+def _node_functions(problem: Problem) -> dict[str, ca.Function]:
+    """g, h, L (at a node) and Phi, psi (at the end) with z as an argument (SX)."""
+    x, z = ca.SX.sym("x", problem.n_x), ca.SX.sym("z", problem.n_z)
+    u, d, p = ca.SX.sym("u", problem.n_u), ca.SX.sym("d", problem.n_d), ca.SX.sym("p", problem.n_p)
+    node = [x, z, u, d, p]
+    return {"g": ca.Function("g", node, [problem.g(*node)]),
+            "h": ca.Function("h", node, [problem.h(*node)]),
+            "L": ca.Function("L", node, [problem.L(*node)]),
+            "Phi": ca.Function("Phi", [x, z, p], [problem.Phi(x, z, p)]),
+            "psi": ca.Function("psi", [x, z, p], [problem.psi(x, z, p)])}
+
+
+def _midpoint(lb: np.ndarray, ub: np.ndarray, fallback: float = 0.0) -> np.ndarray:
+    lo = np.where(np.isfinite(lb), lb, np.where(np.isfinite(ub), ub, fallback))
+    hi = np.where(np.isfinite(ub), ub, lo)
+    return 0.5 * (lo + hi)
+
+
+@dataclass(frozen=True)
+class TranscriptionSolution:
+    """Values from one solve (plain arrays) and IPOPT's verdict."""
+
+    success: bool
+    return_status: str
+    objective: float
+    p: np.ndarray
+    x: np.ndarray      # (n_steps + 1, n_x)
+    u: np.ndarray      # (n_steps, n_u)
+    u0: np.ndarray     # (n_u,)
+    stats: dict
+    z: np.ndarray | None = None  # (n_steps + 1, n_z)
 
 
 @dataclass(frozen=True)
@@ -71,6 +111,13 @@ class ScenarioSolution:
     z: np.ndarray
     trajectory: np.ndarray
     stats: dict
+
+
+def one_scenario(sol: ScenarioSolution, s: int = 0) -> TranscriptionSolution:
+    """Return the solution's scenario s as an OL CCD solution (one input trajectory)."""
+    return TranscriptionSolution(success=sol.success, return_status=sol.return_status,
+                                 objective=sol.objective, p=sol.p, x=sol.x[s], u=sol.u[s],
+                                 u0=sol.u0, stats=sol.stats, z=sol.z[s])
 
 
 class ScenarioShooting:
