@@ -441,16 +441,22 @@ def open_executor(executor=None, *, workers: int | None = None) -> Executor:
     distributed = require_dask()
     if kind == "dask":
         import logging
+        quiet = _Quiet()  # the in-process scheduler's INFO lines, for the cluster's life
         n = default_workers(workers)
-        cluster = distributed.LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+        try:
+            cluster = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+        except BaseException:
+            quiet.restore()
+            raise
         try:
             client = distributed.Client(cluster)
         except BaseException:
             cluster.close()
+            quiet.restore()
             raise
-        return DaskExecutor(client, owned=True, cluster=cluster)
+        return DaskExecutor(client, owned=True, cluster=cluster, quiet=quiet)
     try:
         client = distributed.Client(executor, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as exc:
@@ -458,6 +464,19 @@ def open_executor(executor=None, *, workers: int | None = None) -> Executor:
                        f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}); start one with `dask "
                        "scheduler` (docs/scaling.md) or check the address.") from None
     return DaskExecutor(client, owned=True)
+
+
+class _Quiet:
+    """Raise the ``distributed`` logger to ERROR until :meth:`restore`."""
+
+    def __init__(self) -> None:
+        import logging
+        self.logger = logging.getLogger("distributed")
+        self.level = self.logger.level
+        self.logger.setLevel(logging.ERROR)
+
+    def restore(self) -> None:
+        self.logger.setLevel(self.level)
 
 
 @contextlib.contextmanager
@@ -907,8 +926,8 @@ class DaskExecutor(Executor):
 
     kind = "dask"
 
-    def __init__(self, client, owned: bool = False, cluster=None) -> None:
-        self.client, self.owned, self.cluster = client, owned, cluster
+    def __init__(self, client, owned: bool = False, cluster=None, quiet=None) -> None:
+        self.client, self.owned, self.cluster, self._quiet = client, owned, cluster, quiet
         self._distributed = require_dask()
 
     @property
@@ -970,4 +989,6 @@ class DaskExecutor(Executor):
         if self.cluster is not None:
             with contextlib.suppress(Exception):
                 self.cluster.close()
+        if self._quiet is not None:
+            self._quiet.restore()
 
