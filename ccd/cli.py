@@ -220,7 +220,8 @@ def _cmd_certify(args) -> int:
         with opened(args.scheduler, workers=args.workers) as ex:
             rob = ccd.robustness(result, n=args.draws, seed=args.seed, problem=problem,
                                  executor=ex, chunk=args.chunk)
-    adv = ccd.adversarial(result, problem=problem)
+    adv = ccd.adversarial(result, problem=problem, executor=args.scheduler or (
+        "local" if args.workers and args.workers > 1 else None))
     print(rob.text())  # every row, each kind, the objective over the draws
     print(adv.text())  # every row's tube extremes; the rows left, in their units
     ok = rob.worst <= rob.threshold and not adv.excess  # excess: above the rounding tolerance

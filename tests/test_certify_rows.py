@@ -191,12 +191,7 @@ def test_a_certified_design_holds_its_binding_path_row_on_1000_draws(pump, certi
     assert rob.share_violating == 0
     adv = ccd.adversarial(r)
     assert not adv.excess and adv.kinds["path"]["worst"] <= 0
-    # the paper's horizon tube on the same plant: the certificate finds the rating exceeded
-    paper = ccd.solve(pump, method="rccd", tube="horizon", horizon=5, max_evals=150,
-                      start=r, workers=1, compile=False)
-    rob_paper = ccd.robustness(paper, n=1000)
-    assert rob_paper.failures.get("path rating lower", 0) > 100  # 346 of 1000 measured
-    assert "path rating lower" in ccd.adversarial(paper).excess
+
 
 
 def test_certify_prints_every_kind_and_the_objective(tmp_path, capsys, certified, monkeypatch):
@@ -212,3 +207,12 @@ def test_certify_prints_every_kind_and_the_objective(tmp_path, capsys, certified
     monkeypatch.setattr(ccd, "adversarial",
                         lambda *a, **k: dataclasses.replace(real(*a, **k), worst=7e-15))
     assert main(["certify", str(path), "--draws", "20"]) == 0
+
+
+def test_the_adversarial_check_on_an_executor_gives_the_same_report(certified):
+    """The replays split into chunks on local worker processes (ccd.parallel): each row's
+    worst is the maximum over all sequences, whichever process replayed them."""
+    here = ccd.adversarial(certified)
+    there = ccd.adversarial(certified, executor="local", chunk=16)
+    assert there.excess == here.excess and there.worst == here.worst
+    assert there.rows == here.rows

@@ -191,12 +191,15 @@ def _row_coefficients(problem: Problem, result: Result, lin_fn: Packed) -> dict[
 
 
 def adversarial(result: Result, problem: Problem | None = None,
-                integrator: str | Discretisation = "rk4", tol: float = EXCESS_TOL
-                ) -> AdversarialReport:
+                integrator: str | Discretisation = "rk4", tol: float = EXCESS_TOL,
+                executor=None, chunk: int = 200) -> AdversarialReport:
     """Replay the linear tube's worst-case load sequences of every row on the nonlinear plant.
 
     See the module docstring. ``tol``: an excess below this share of the row's scale is
     rounding and not reported in ``excess`` (a back-off round is never spent on it).
+    ``executor`` (``ccd.parallel``: ``"local"``, ``"dask"``, a scheduler address, an executor
+    or a Dask client) replays the sequences in chunks of ``chunk`` there; the report is the
+    same as in this process (each row's worst is a maximum over the sequences).
     """
     problem = pr = problem_of(result, problem)  # rebuilt and checked, or given (sizes)
     integ = Discretisation(integrator) if isinstance(integrator, str) else integrator
@@ -232,11 +235,15 @@ def adversarial(result: Result, problem: Problem | None = None,
     S = np.unique(np.concatenate(signs), axis=0)
     W = (w_c + S * r_w).reshape(S.shape[0], n, n_d)
     D = loads(pr, np.asarray(result.d, float)[None] + W)
-    x, u, u_law = rollout_law(pr, policy, result.p, result.x0, D, F=F)
-    per_key = rows.per_key(rows.values(x, u, u_law, D, result.p, result.u0))
+    if executor is None:
+        x, u, u_law = rollout_law(pr, policy, result.p, result.x0, D, F=F)
+        per_key = rows.per_key(rows.values(x, u, u_law, D, result.p, result.u0))
+        worst_of = {key: float(np.max(per_key[key])) for key, _, _ in rows.keys()}
+    else:
+        worst_of = _replayed(pr, policy, result, integ, D, executor, chunk)
     table, excess = {}, {}
     for key, kind, scale in rows.keys():
-        worst_key = float(np.max(per_key[key]))
+        worst_key = worst_of[key]
         table[key] = {"kind": kind, "worst": worst_key / scale, "linear": linear[key] / scale}
         if worst_key > tol * scale:
             excess[key] = worst_key
@@ -250,3 +257,32 @@ def adversarial(result: Result, problem: Problem | None = None,
         n_sequences=int(S.shape[0]), worst=max(v["worst"] for v in table.values()),
         linear_worst=max(v["linear"] for v in table.values()), excess=excess, rows=table,
         kinds=kinds)
+
+
+class _Replays:
+    """What a worker keeps to replay load sequences on one design (``ccd.parallel.Context``)."""
+
+    def __init__(self, problem: Problem, policy, p, x0, u0, integ: Discretisation) -> None:
+        self.problem, self.policy, self.p, self.x0, self.u0 = problem, policy, p, x0, u0
+        self.F = one_step_map(problem, integ)
+        self.rows = ConstraintRows(problem)
+
+
+def _replay(runner: _Replays, D: np.ndarray) -> dict:
+    """Each row's worst over the sequences D, in the row's units."""
+    x, u, u_law = rollout_law(runner.problem, runner.policy, runner.p, runner.x0, D,
+                              F=runner.F)
+    rows = runner.rows
+    per_key = rows.per_key(rows.values(x, u, u_law, D, runner.p, runner.u0))
+    return {key: float(np.max(per_key[key])) for key, _, _ in rows.keys()}
+
+
+def _replayed(problem, policy, result, integ, D, executor, chunk: int) -> dict:
+    """:func:`_replay` over chunks of D on an executor; the worst of each row over all."""
+    from ccd.parallel import Context, opened
+    args = (problem, policy, np.asarray(result.p, float), np.asarray(result.x0, float),
+            np.asarray(result.u0, float), integ)
+    parts = [D[a:a + chunk] for a in range(0, D.shape[0], max(int(chunk), 1))]
+    with opened(executor) as ex:
+        worsts = ex.map(_replay, parts, context=Context.of(_Replays, args))
+    return {key: max(w[key] for w in worsts) for key in worsts[0]}

@@ -140,16 +140,28 @@ class RobustQP:
                 ) -> tuple[np.ndarray, ...]:
         """One compiled call: the scaled row matrix A, the tightened bounds and their gaps."""
         z = self._fn.input
-        for a, sl in zip((*args, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift),
-                         self._in, strict=True):
+        values = (*args, n_active, terminal_step)
+        for a, sl in zip(values, self._in, strict=False):
             z[sl] = np.ravel(a, order="F")
+        # the bounds and tube terms: written only when they differ from what the buffer holds
+        # (the same arrays at every step of a mission; zeros without a mission tube)
+        for a, sl in zip((row_lb, row_ub, t_margin, t_shift), self._in[len(values):],
+                         strict=True):
+            if not np.array_equal(z[sl], a):
+                z[sl] = a
         self._fn.trigger()
         A, lba, uba, gap = (self._fn.output[sl] for sl in self._out[:4])
         return A.reshape((self.n_rows, self.n_var), order="F"), lba, uba, gap
 
+    def last_output(self) -> np.ndarray:
+        """Return the rows call's whole output buffer of the last :meth:`tighten` (a view)."""
+        return self._fn.output
+
     def cost(self) -> tuple[np.ndarray, np.ndarray]:
-        """The QP's Hessian and gradient of the last :meth:`tighten` (constant without an
-        output cost: then H and 0)."""
+        """Return the QP's Hessian and gradient of the last :meth:`tighten`.
+
+        Constant without an output cost: then H and 0.
+        """
         if not self.variable_cost:
             return self.H, np.zeros(self.n_var)
         H, g = (self._fn.output[sl] for sl in self._out[4:])

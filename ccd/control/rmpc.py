@@ -248,6 +248,8 @@ class RobustMPC:
             raise ProblemDefinitionError(
                 "option output_cost needs solver='qpoases' (the NLP reference minimises the "
                 "effort cost only).")
+        self._no_tube = np.zeros(self.rows.size)
+        self._no_tube.setflags(write=False)
         self._nlp = None
         if opt.solver == "ipopt":
             from ccd.control.rmpc_nlp import RobustMPCNLP
@@ -318,12 +320,12 @@ class RobustMPC:
                                                    np.asarray(u_prev, float), end))
         else:
             args = self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
-        t_margin = t_shift = np.zeros(self.rows.size)
+        t_margin = t_shift = self._no_tube
         if state.tube is not None and state.tube.G.shape[1]:
             t_margin, t_shift = tube_terms(*self.qp.tube_maps(args), state.tube)
         A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                            self.rows.ub, t_margin, t_shift)
-        if not (np.all(np.isfinite(A)) and np.all(~np.isnan(lba)) and np.all(~np.isnan(uba))):
+        if np.isnan(self.qp.last_output()).any():  # NaN rows (inf bounds are inactive rows)
             return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
@@ -366,7 +368,9 @@ class RobustMPC:
 
     # ------------------------------------------------------------------ helpers
     def _cost(self, C) -> float:
-        """The QP's objective at C (without the output cost's constant)."""
+        """Return the QP's objective at C (without the output cost's constant)."""
+        if not self.qp.variable_cost:
+            return float(C @ (self.qp.H / 2) @ C)
         H, g = self.qp.cost()
         return float(C @ (H / 2) @ C + g @ C)
 

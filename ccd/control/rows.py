@@ -19,6 +19,7 @@ NLP reference (``ccd.control.rmpc_nlp``) all build on it.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -169,21 +170,27 @@ def symbolic_parameters(problem: Problem, horizon: int, make=None,
     return {key: make(key, *shape) for key, shape in shapes.items()}
 
 
+@functools.lru_cache(maxsize=64)
+def _placeholders(n_x: int, n_u: int, n_d: int) -> tuple[np.ndarray, ...]:
+    """One unused zero row for an absent group (symbols cannot have zero rows here)."""
+    out = (np.zeros(1), np.zeros((1, n_x)), np.zeros((1, n_u)), np.zeros((1, n_d)))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 def step_parameters(problem: Problem, lin, K, preview, x_e, u_e, d_e) -> dict:
     """Numeric values of the step's parameters, keyed like :func:`symbolic_parameters`."""
     if problem.n_path + problem.n_z:
-        path = {"h": lin.h, "Hx": lin.Hx, "Hu": lin.Hu, "Hd": lin.Hd}
-    else:  # one unused placeholder row (symbols cannot have zero rows here)
-        path = {"h": np.zeros(1), "Hx": np.zeros((1, problem.n_x)),
-                "Hu": np.zeros((1, problem.n_u)), "Hd": np.zeros((1, problem.n_d))}
-    if problem.n_terminal:
-        end = {"t": lin.t, "Tx": lin.Tx, "Tu": lin.Tu, "Td": lin.Td}
+        h = (lin.h, lin.Hx, lin.Hu, lin.Hd)
     else:
-        end = {"t": np.zeros(1), "Tx": np.zeros((1, problem.n_x)),
-               "Tu": np.zeros((1, problem.n_u)), "Td": np.zeros((1, problem.n_d))}
+        h = _placeholders(problem.n_x, problem.n_u, problem.n_d)
+    t = ((lin.t, lin.Tx, lin.Tu, lin.Td) if problem.n_terminal
+         else _placeholders(problem.n_x, problem.n_u, problem.n_d))
     return {"A": lin.A, "B": lin.B, "E": lin.E, "g": lin.g, "K": K,
-            "dd": (np.asarray(preview) - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e, **path,
-            **end}
+            "dd": (np.asarray(preview) - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e,
+            "h": h[0], "Hx": h[1], "Hu": h[2], "Hd": h[3],
+            "t": t[0], "Tx": t[1], "Tu": t[2], "Td": t[3]}
 
 
 def step_parameters_tv(problem: Problem, lins: list, K, x_bar, u_bar, u_prev, end) -> dict:

@@ -100,7 +100,8 @@ class Evaluator:
         if problem.n_path + problem.n_z:
             from ccd.control.scaling import signal_ranges as _ranges
             from ccd.model.plant import path_bounds, path_labels
-            self._path = Packed(self.plant.path, compile=self.F_step.compiled)
+            self._path = self.plant.path
+            self._path_map = self.plant.path.map(problem.n_steps)
             self._h_lb, self._h_ub = path_bounds(problem)
             u_range = _ranges(problem.lb("inputs"), problem.ub("inputs"))
             self._h_scale = np.concatenate([  # as ccd.control.rows scales them
@@ -151,14 +152,6 @@ class Evaluator:
             out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
             if not out.feasible:
                 return stop(k, (n - k) / n, out.reason)
-            if self._path is not None:  # the path rows (and algebraic bounds) of the run
-                h = self._path(x, out.u, self.D[k], p)[0].ravel()
-                over = np.maximum(self._h_lb - h, h - self._h_ub) / self._h_scale
-                if not np.all(np.isfinite(h)) or np.max(over) > PATH_TOL:
-                    j = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
-                    v = float(over[j]) if np.isfinite(over[j]) else 1.0
-                    return stop(k, (n - k) / n + v, f"the nonlinear run's {self._h_labels[j]} "
-                                f"at step {k} is out by {v:.3g} of its scale")
             x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
             over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
             excess = np.max(over / self.x_range)
@@ -176,6 +169,11 @@ class Evaluator:
             X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
                                                           out.x_e, out.u_e)
             x, u_prev = x_next, out.u
+        if self._path is not None:  # the run's path rows (and algebraic bounds), all at once
+            bad = self._path_violation(X, U, p)
+            if bad is not None:
+                k, v, reason = bad
+                return stop(k, (n - k) / n + v, reason)
         extra = self._trajectory(X, U, p)
         obj, dobj = obj + extra, dobj + extra
         end = self._terminal_violation(X, U, p)
@@ -187,6 +185,27 @@ class Evaluator:
         if not record:
             return Evaluation(obj, dobj, 0.0, n, "")
         return Evaluation(obj, dobj, 0.0, n, "", X, U, schedule)
+
+    def _path_violation(self, X, U, p):
+        """(first step, graded violation, reason) of the run's path rows, or None.
+
+        Checked once over the whole run (one mapped call); the first violating step is where
+        the run counts as failed, as if it had been checked step by step.
+        """
+        n = self.problem.n_steps
+        P = np.repeat(np.asarray(p, float).reshape(-1, 1), n, axis=1)
+        h = np.array(self._path_map(X[:-1].T, U.T, self.D.T, P)).T          # (n, rows)
+        over = np.maximum(self._h_lb - h, h - self._h_ub) / self._h_scale
+        over = np.where(np.isfinite(h), over, np.inf)
+        worst = np.max(over, axis=1)
+        steps = np.flatnonzero(worst > PATH_TOL)
+        if not steps.size:
+            return None
+        k = int(steps[0])
+        j = int(np.argmax(over[k]))
+        v = float(over[k, j]) if np.isfinite(over[k, j]) else 1.0
+        return k, v, (f"the nonlinear run's {self._h_labels[j]} at step {k} is out by {v:.3g} "
+                      "of its scale")
 
     def _trajectory(self, X, U, p, partial: bool = False) -> float:
         """Trajectory terms of J along the run (the stage cost only of a partial run)."""
