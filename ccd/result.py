@@ -179,6 +179,21 @@ class Result:
     stats: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
 
+    def check_fits(self, problem: Problem, option: str) -> None:
+        """Check that p, x0 and u0 have the problem's sizes (a start or a fixed design).
+
+        Raises
+        ------
+        ProblemDefinitionError
+            Naming ``option``, the array and the sizes.
+        """
+        for what, arr, n in (("p", self.p, problem.n_p), ("x0", self.x0, problem.n_x),
+                             ("u0", self.u0, problem.n_u)):
+            if np.size(arr) != n:
+                raise ProblemDefinitionError(
+                    f"option {option}: the {self.method} result has {np.size(arr)} values of "
+                    f"{what}; expected {n} for problem {problem.name!r}.")
+
     @property
     def schedule(self) -> AffineSchedule | None:
         """The affine schedule when the policy is one (rCCD), else None."""

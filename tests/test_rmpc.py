@@ -1,4 +1,4 @@
-"""The robust MPC's QP against independent constructions (shared/TECHNICAL.md section 3)."""
+"""The robust MPC's QP against independent constructions (docs/robust-mpc.md, "One step")."""
 
 import itertools
 

@@ -207,13 +207,7 @@ class RCCDOptions(Options):
             c.check_problem(problem)
         lb, _ = decision_bounds(problem)
         if isinstance(self.start, Result):
-            r = self.start
-            for what, arr, n in (("p", r.p, problem.n_p), ("x0", r.x0, problem.n_x),
-                                 ("u0", r.u0, problem.n_u)):
-                if np.size(arr) != n:
-                    raise ProblemDefinitionError(
-                        f"option start: the {r.method} result has {np.size(arr)} values of "
-                        f"{what}; expected {n} for problem {problem.name!r}.")
+            self.start.check_fits(problem, "start")
         elif not isinstance(self.start, str):
             try:
                 z = np.asarray(self.start, float).reshape(-1)

@@ -76,16 +76,8 @@ class ScenarioOptions(OLCCDOptions):
     fixed : Result, optional
         Hold this design's p and x_0: the bound of that hardware (what any controller could
         reach with it).
-    discretisation : Discretisation
-        The one-step map (aliases ``integrator``, ``substeps``), as in OL CCD.
-    max_iter : int
-        IPOPT iteration limit.
-    tol : float
-        IPOPT tolerance.
-    ipopt : mapping
-        Extra IPOPT options (name -> value).
-    on_failure : {"warn", "raise"}
-        IPOPT did not converge: return the result with its status and warn, or raise.
+    discretisation, max_iter, tol, ipopt, on_failure
+        As in OL CCD (``ccd.methods.olccd.OLCCDOptions``, which these options extend).
     """
 
     vertices: bool = True
@@ -115,12 +107,7 @@ class ScenarioOptions(OLCCDOptions):
         for name in ("start", "fixed"):
             r = getattr(self, name)
             if isinstance(r, Result):
-                for what, arr, n in (("p", r.p, problem.n_p), ("x0", r.x0, problem.n_x),
-                                     ("u0", r.u0, problem.n_u)):
-                    if np.size(arr) != n:
-                        raise ProblemDefinitionError(
-                            f"option {name}: the {r.method} result has {np.size(arr)} values "
-                            f"of {what}; expected {n} for problem {problem.name!r}.")
+                r.check_fits(problem, name)
 
     def effective(self) -> dict:
         """Return the options as run, JSON-ready (user scenarios and Results by name)."""
