@@ -64,3 +64,14 @@ def linear_plants(draw, n: int, m: int, nd: int):
     E = draw(matrices(n, nd))
     D = draw(matrices(6, nd))
     return 0.5 * M - np.eye(n), Bc, 0.5 * E, 0.1 * D
+
+
+def assert_same_design(a, b) -> None:
+    """Two results hold bitwise the same design, run and schedule (status and objective too)."""
+    assert a.status == b.status and a.objective == b.objective
+    for key in ("p", "x0", "u0", "x", "u"):
+        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
+    assert (a.schedule is None) == (b.schedule is None)
+    if a.schedule is not None:
+        for key in ("c", "K", "x_e", "u_e"):
+            assert np.array_equal(getattr(a.schedule, key), getattr(b.schedule, key)), key

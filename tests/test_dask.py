@@ -20,6 +20,7 @@ import pytest
 
 import ccd
 from ccd.errors import CCDError, ProblemDefinitionError
+from tests.strategies import assert_same_design
 
 distributed = pytest.importorskip("distributed")
 
@@ -39,16 +40,6 @@ def client():
     finally:
         c.close()
         cluster.close()
-
-
-def _same_design(a, b) -> None:
-    assert a.status == b.status and a.objective == b.objective
-    for key in ("p", "x0", "u0", "x", "u"):
-        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
-    assert (a.schedule is None) == (b.schedule is None)
-    if a.schedule is not None:
-        for key in ("c", "K", "x_e", "u_e"):
-            assert np.array_equal(getattr(a.schedule, key), getattr(b.schedule, key)), key
 
 
 def test_the_base_install_does_not_import_dask():
@@ -82,7 +73,7 @@ def test_rccd_on_dask_gives_the_local_pools_design(client):
     problem = ccd.problems.get("dual_tank")
     local = ccd.solve(problem, method="rccd", workers=2, **SMALL)
     remote = ccd.solve(problem, method="rccd", executor=client, **SMALL)
-    _same_design(local, remote)
+    assert_same_design(local, remote)
     assert [(t[0], t[2]) for t in local.stats["trace"]] == \
         [(t[0], t[2]) for t in remote.stats["trace"]]
     assert remote.stats["executor"].startswith("dask ") and remote.stats["workers"] == 2
@@ -102,7 +93,7 @@ def test_a_sweep_on_dask_equals_the_same_runs_done_serially(client, tmp_path):
                            method="rccd", workers=1, **SMALL,
                            **{"controller.horizon": point["controller.horizon"]})
         saved = ccd.load(tmp_path / entry["file"])
-        _same_design(serial, saved)
+        assert_same_design(serial, saved)
         assert entry["objective"] == serial.objective
         assert entry["worker"]["pid"] != os.getpid() and "address" in entry["worker"]
         rep = ccd.robustness(serial, n=50, seed=0)

@@ -9,6 +9,7 @@ import pytest
 import ccd
 from ccd.methods.evaluation import Evaluator
 from ccd.methods.rccd import RCCDOptions
+from tests.strategies import assert_same_design
 
 Z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
 
@@ -60,12 +61,6 @@ def test_one_worker_and_two_give_bitwise_the_same_result(dual_tank, olccd_result
     runs = [ccd.solve(dual_tank, method="rccd", max_evals=40, workers=w, seed=3,
                       start=olccd_result) for w in (1, 2)]
     a, b = runs
-    assert a.status == b.status and a.objective == b.objective
-    for key in ("p", "x0", "u0", "x", "u"):
-        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
-    assert (a.schedule is None) == (b.schedule is None)
-    if a.schedule is not None:
-        for key in ("c", "K", "x_e", "u_e"):
-            assert np.array_equal(getattr(a.schedule, key), getattr(b.schedule, key)), key
+    assert_same_design(a, b)
     # the same improvements at the same evaluations (only the seconds differ)
     assert [(t[0], t[2]) for t in a.stats["trace"]] == [(t[0], t[2]) for t in b.stats["trace"]]
