@@ -381,6 +381,88 @@ def dask(out: dict) -> None:
     out["certificate_1e5_single_call_s"] = time.perf_counter() - t0
 
 
+@section
+def step_breakdown(out: dict) -> None:
+    """The rMPC step in parts (bench/step_breakdown.py), median microseconds."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import step_breakdown as sb
+    res = sb.main()
+    out["rmpc_step_breakdown_us"] = res["us"]
+
+
+@section
+def qp_only(out: dict) -> None:
+    """A mission's QPs alone in DAQP, qpOASES and proxqp (bench/qp_solvers.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import qp_solvers
+    res = qp_solvers.main()
+    out["qp_only_us"] = {k: v["us"] for k, v in res.items() if isinstance(v, dict) and "us" in v}
+    out["qp_only_detail"] = res
+
+
+def peak_rss_mb(code: str) -> float:
+    """Peak resident memory (MB) of a Python process and its children running ``code``.
+
+    Sampled every 20 ms with psutil: the sum over the process tree (main + pool workers).
+    """
+    import subprocess
+
+    import psutil
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL)
+    peak = 0
+    ps = psutil.Process(proc.pid)
+    while proc.poll() is None:
+        try:
+            tree = [ps, *ps.children(recursive=True)]
+            peak = max(peak, sum(q.memory_info().rss for q in tree if q.is_running()))
+        except psutil.Error:
+            pass
+        time.sleep(0.02)
+    if proc.returncode:
+        raise RuntimeError(f"the measured process exited with {proc.returncode}")
+    return peak / 2**20
+
+
+@section
+def end_to_end(out: dict) -> None:
+    """rCCD to within 1 % of OL CCD, rCCD's default run, certified rCCD, a 10^4-draw
+    certificate, the peak memory of rCCD on 2 workers and the reproduction (make run)."""
+    import subprocess
+    import tempfile
+
+    from ccd.paper.reproduce import CERTIFIED
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    t0 = time.perf_counter()
+    r = ccd.solve(problem, method="rccd", start=ol)
+    out["rccd_solve_s"] = time.perf_counter() - t0
+    out["rccd_objective_kg"] = r.objective
+    target = 1.01 * ol.objective
+    hit = next((t for t in r.stats["trace"] if t[2] <= target), None)
+    out["rccd_to_1pct_s"] = None if hit is None else hit[1]
+    out["rccd_evaluations"] = r.stats["evaluations"]
+    t0 = time.perf_counter()
+    paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon")
+    out["rccd_paper_solve_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cert = ccd.solve(problem, method="rccd", start=paper, **CERTIFIED)
+    out["certified_solve_s"] = time.perf_counter() - t0
+    out["certified_objective_kg"] = cert.objective
+    ccd.robustness(cert, n=100, seed=1)  # build the batch functions once
+    t0 = time.perf_counter()
+    rob = ccd.robustness(cert, n=10_000, seed=0)
+    out["robustness_10k_s"] = time.perf_counter() - t0
+    out["robustness_10k_violating"] = rob.summary()["violating"]
+    out["rccd_peak_rss_mb"] = peak_rss_mb(
+        "import ccd; pr = ccd.problems.get('dual_tank'); "
+        "ccd.solve(pr, method='rccd', workers=2, progress=False)")
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "ccd.cli", "reproduce", "--out", tmp],
+                       check=True, capture_output=True)
+        out["make_run_s"] = time.perf_counter() - t0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", action="append", choices=sorted(SECTIONS))

@@ -304,3 +304,74 @@ def test_backoff_tightens_only_its_state_rows_and_the_step_respects_it():
 def test_bad_backoff_is_named(value):
     with pytest.raises(ccd.ProblemDefinitionError, match=r"backoff\['T_h'\]"):
         RMPCOptions(backoff={"T_h": value})
+
+
+@pytest.fixture(scope="module")
+def pump():
+    return ccd.problems.get("tests/certify_plants.py:make_pump")
+
+
+@pytest.mark.parametrize("tube", ["horizon", "mission"])
+def test_the_fused_step_gives_the_step_by_step_numbers(dual_tank, pump, tube):
+    """One compiled call per step (ccd.control.fused) against the pieces one by one, on the
+    dual tank and on a plant with a path row: the same runs to round-off."""
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    lb, ub = decision_bounds(pump)
+    rng = np.random.default_rng(3)
+    cases = [(dual_tank, 10, [np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0,
+                                        0.005, 0.1])]),
+             (pump, 5, [lb + (ub - lb) * rng.random(lb.size) for _ in range(6)])]
+    for problem, horizon, zs in cases:
+        fused, pieces = (Evaluator(problem, RCCDOptions.of(tube=tube, horizon=horizon))
+                         for _ in range(2))
+        pieces.controller._fusable = False
+        assert fused.controller._fusable
+        n_feasible = 0
+        for z in zs:
+            a, b = fused.evaluate(z, record=True), pieces.evaluate(z, record=True)
+            assert (a.k_fail, a.feasible) == (b.k_fail, b.feasible), (a.reason, b.reason)
+            assert a.objective == pytest.approx(b.objective, rel=1e-12, abs=1e-12)
+            if a.feasible:
+                n_feasible += 1
+                assert np.max(np.abs(a.x - b.x)) < 1e-10
+                assert np.max(np.abs(a.schedule.K - b.schedule.K)) < 1e-8
+        assert n_feasible >= 1
+        assert fused.controller._fused  # the fused call did serve these runs
+
+
+def test_daqp_and_qpoases_give_the_same_mission(dual_tank, tank_states):
+    """The default QP solver (DAQP) against qpOASES on one whole evaluation."""
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0.02688, 0.25878])
+    a, b = (Evaluator(dual_tank, RCCDOptions.of(solver=s)).evaluate(z, record=True)
+            for s in ("daqp", "qpoases"))
+    assert a.feasible and b.feasible
+    assert a.objective == b.objective
+    assert np.max(np.abs(a.schedule.c - b.schedule.c)) < 1e-9
+
+
+def test_one_daqp_instance_keeps_nothing_between_solves(dual_tank, tank_states):
+    """DAQP serves every mission from one instance: a QP solved after any others gives the
+    bits of a fresh instance (so evaluations stay pure, tests/test_purity.py)."""
+    from ccd.control.qp import QPSolver
+    run, ev = tank_states
+    mpc = ev.controller
+    p = np.array([5.0, 5.0, 26.967, 5.0])
+    state = mpc.initial_state(None, None, p)
+    qps = []
+    for k in range(0, 60, 3):
+        u_prev = run.u[k - 1] if k else np.array([0.02688, 0.25878])
+        out, state = mpc.step(k, run.x[k], u_prev, ev._previews[k], p, state)
+        assert out.feasible
+        arrays = state.qp.arrays
+        qps.append((arrays["a"].reshape((mpc.qp.n_rows, mpc.qp.n_var), order="F").copy(),
+                    arrays["lba"].copy(), arrays["uba"].copy(), out.info["C"]))
+    shared = QPSolver(mpc.qp.H, mpc.qp.n_rows, plugin="daqp")
+    for i in np.random.default_rng(0).permutation(len(qps)):
+        A, lba, uba, C = qps[i]
+        x_shared = shared.solve(A, lba, uba)
+        x_fresh = QPSolver(mpc.qp.H, mpc.qp.n_rows, plugin="daqp").solve(A, lba, uba)
+        assert np.array_equal(x_shared, x_fresh)
+        assert np.max(np.abs(x_shared - C)) < 1e-12

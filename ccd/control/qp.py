@@ -1,4 +1,4 @@
-"""The exact robust QP of one step: the tightened rows in one compiled call, then qpOASES.
+"""The exact robust QP of one step: the tightened rows in one compiled call, then the QP solver.
 
 For a box W = {w_c +- r} "z <= z_max for all W" is exactly Z_c C <= z_max - z_0 - Z_w w_c -
 |Z_w| r (the max of a linear function over a box is at a vertex, row by row), and likewise for
@@ -9,8 +9,10 @@ problem is one strictly convex QP, feasible or not (h_k of Alg. 1). YALMIP calls
 Converting numpy arguments at a CasADi call costs tens of microseconds whatever their size, so
 the rows and their tightening are one compiled CasADi function with one flat input and one
 flat output, called through zero-copy buffers (``ccd.model.plant.FlatCall``), and the QP is
-a qpOASES instance called through its own buffers (:class:`QPSolver`, one per mission: its
-hot start is controller state).
+a dense active-set solver instance called through its own buffers (:class:`QPSolver`, one per
+mission: a hot start is controller state). DAQP (a dual active-set method for small dense MPC
+QPs) is the default: 24 against 96 microseconds per QP for qpOASES on a dual-tank mission's
+QPs, same solutions to 1e-16 (``bench/qp_solvers.py``; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from ccd.control.rows import RowLayout, row_maps_function
-from ccd.model.plant import FlatCall, Packed, flat_slices
+from ccd.model.calls import FlatCall, Packed, flat_function, flat_slices
 from ccd.model.problem import Problem
 
 __all__ = ["RobustQP", "QPSolver", "quiet_stdout"]
@@ -41,9 +43,8 @@ class RobustQP:
         Effort weights of J = sum c_i' R c_i.
     w_c, w_r : ndarray (n_d,)
         Centre and half-width of W.
-    with_qp : bool
-        Whether :meth:`new_solver` makes qpOASES instances (False: rows only, for another
-        solver).
+    qp_solver : {"daqp", "qpoases"} or None
+        The QP solver :meth:`new_solver` instantiates (None: rows only, for another solver).
     compile : bool
         Compile the row construction to C (``ccd.compile``).
     time_varying : bool
@@ -52,12 +53,16 @@ class RobustQP:
         Weights of a quadratic cost on the rows' nominal predicted values (the robust MPC's
         ``output_cost``): J = sum c_i' R c_i + sum_r q_r (z_r / scale_r)^2, with z_r at the
         centre of W; the QP's Hessian and gradient then vary with the step.
+    check_tol : float
+        The controller's solution check (range units); sets DAQP's feasibility tolerance.
     """
 
     def __init__(self, problem: Problem, rows: RowLayout, horizon: int, R_cost: np.ndarray,
-                 w_c: np.ndarray, w_r: np.ndarray, with_qp: bool, compile: bool,
-                 time_varying: bool = False, row_cost: np.ndarray | None = None) -> None:
+                 w_c: np.ndarray, w_r: np.ndarray, qp_solver: str | None, compile: bool,
+                 time_varying: bool = False, row_cost: np.ndarray | None = None,
+                 check_tol: float = 1e-8) -> None:
         self.problem, self.rows, self.N = problem, rows, horizon
+        self.check_tol = check_tol
         self.w_c, self.w_r = w_c, w_r
         self.H = np.diag(np.tile(2.0 * R_cost, horizon))
         maps, sym, (Zc, z0, Zw, Ze, Zu) = row_maps_function(problem, rows, horizon,
@@ -65,10 +70,12 @@ class RobustQP:
         self.maps_fn = maps
         self.param_names = list(sym)
         params = [sym[k] for k in self.param_names]
-        self.tube_fn = Packed(ca.Function("rmpc_tube_maps", params, [Ze, Zu]).expand())
+        self.tube_function = ca.Function("rmpc_tube_maps", params, [Ze, Zu])
+        self.tube_fn = Packed(self.tube_function.expand())
         n_var, n_rows = horizon * problem.n_u, rows.size
         self.n_var, self.n_rows = n_var, n_rows
-        self.with_qp = with_qp
+        self.qp_solver = qp_solver
+        self._shared: QPSolver | None = None
         n_active = ca.MX.sym("n_active")
         terminal_step = ca.MX.sym("terminal_step")  # horizon step of the mission's end, or -1
         # the rows' bounds are inputs, not constants: a back-off (or any bound change) reuses
@@ -85,16 +92,9 @@ class RobustQP:
         uba = ca.if_else(inactive, np.inf, (row_ub - shift - margin) / s)
         A = ca.mtimes(ca.diag(1 / s), Zc)
         inputs = [*params, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift]
-        # The row construction expands to SX (cheap per instruction), with one flat input and
-        # one flat output [A (column-major), lba, uba, lba - uba].
-        flat_in = ca.MX.sym("z", sum(v.numel() for v in inputs))
-        sym_in, offset = [], 0
-        for v in inputs:
-            sym_in.append(ca.reshape(flat_in[offset:offset + v.numel()], v.size1(), v.size2()))
-            offset += v.numel()
-        # the QP reads A, lba and max(uba, lba) straight from this output (an empty band,
-        # lba > uba, is reported through the gap; the QP stays well-posed)
-        outputs = [ca.vec(ca.densify(A)), lba, ca.fmax(uba, lba), lba - uba]
+        # outputs [A (column-major), lba, uba] (+ [H, g] with an output cost); an empty band
+        # (lba > uba) is reported through the gap lba - uba, and the QP gets max(uba, lba)
+        outputs = [ca.vec(ca.densify(A)), lba, uba]
         self.variable_cost = row_cost is not None and bool(np.any(row_cost))
         if self.variable_cost:  # H = H_R + 2 Zq' Q Zq, g = 2 Zq' Q z_q (nominal rows, scaled)
             sel = np.flatnonzero(row_cost)
@@ -103,15 +103,14 @@ class RobustQP:
             zq = shift[sel.tolist()]
             H = ca.DM(self.H) + 2 * ca.mtimes([Zq.T, ca.diag(q), Zq])
             outputs += [ca.vec(ca.densify(H)), ca.densify(2 * ca.mtimes(Zq.T, q * zq))]
-        outs = ca.Function("rmpc_rows", inputs, outputs)(*sym_in)
-        rows_fn = ca.Function("rmpc_rows_flat", [flat_in], [ca.vertcat(*outs)]).expand()
-        if compile:
-            from ccd.compile import compiled
-            rows_fn = compiled(rows_fn)
-        self._fn = FlatCall(rows_fn)
+        # the rows as a function of the step parameters (the fused step embeds it)
+        self.rows_function = ca.Function("rmpc_rows", inputs, outputs)
+        self.out_sizes = [n_rows * n_var, n_rows, n_rows] + (
+            [n_var * n_var, n_var] if self.variable_cost else [])
+        self._fn = FlatCall(flat_function(self.rows_function, "rmpc_rows_flat", compile,
+                                          expand=True))
         self._in = flat_slices([v.numel() for v in inputs])
-        self._out = flat_slices([n_rows * n_var, n_rows, n_rows, n_rows]
-                                + ([n_var * n_var, n_var] if self.variable_cost else []))
+        self._out = flat_slices(self.out_sizes)
 
     def args(self, values: dict) -> list:
         """Return the step parameters in the order of the compiled functions."""
@@ -122,18 +121,23 @@ class RobustQP:
         return tuple(self.tube_fn(*args))
 
     def new_solver(self) -> QPSolver | None:
-        """Return a fresh qpOASES instance for one mission (None without the QP).
+        """Return the QP solver instance for one mission (None without the QP).
 
         qpOASES, through CasADi, hot-starts every solve from the previous one in the same
         instance: its active set and factorisations are state. A fresh instance per mission,
         carried in the controller state, makes a mission's result depend on that mission
-        alone (and costs about 0.1 ms).
+        alone (and costs about 0.3 ms). CasADi's DAQP solves every QP from scratch (the same
+        bits whatever it solved before: tests/test_rmpc.py), so one instance, made on first
+        use, serves all missions (a memo of a pure function, as the compiled functions).
         """
-        if not self.with_qp:
+        if self.qp_solver is None:
             return None
-        out = self._fn.output
-        cost = [out[sl] for sl in self._out[4:]] if self.variable_cost else [None, None]
-        return QPSolver(self.H, self.n_rows, *(out[sl] for sl in self._out[:3]), *cost)
+        if self.qp_solver in STATELESS:  # no hot start: one instance serves every mission
+            if self._shared is None:
+                self._shared = QPSolver(self.H, self.n_rows, plugin=self.qp_solver,
+                                        check_tol=self.check_tol)
+            return self._shared
+        return QPSolver(self.H, self.n_rows, plugin=self.qp_solver, check_tol=self.check_tol)
 
     def tighten(self, args: list, n_active: int, terminal_step: int, row_lb: np.ndarray,
                 row_ub: np.ndarray, t_margin: np.ndarray, t_shift: np.ndarray
@@ -150,8 +154,17 @@ class RobustQP:
             if not np.array_equal(z[sl], a):
                 z[sl] = a
         self._fn.trigger()
-        A, lba, uba, gap = (self._fn.output[sl] for sl in self._out[:4])
-        return A.reshape((self.n_rows, self.n_var), order="F"), lba, uba, gap
+        return self.qp_rows(*(self._fn.output[sl] for sl in self._out[:3]))
+
+    def qp_rows(self, a: np.ndarray, lba: np.ndarray, uba: np.ndarray
+                ) -> tuple[np.ndarray, ...]:
+        """Return (A, lba, max(uba, lba), lba - uba) from the rows' flat A and bounds.
+
+        The QP gets uba raised to lba where a band is empty (it stays well-posed); the gap
+        reports the empty band.
+        """
+        return (a.reshape((self.n_rows, self.n_var), order="F"), lba, np.maximum(uba, lba),
+                lba - uba)
 
     def last_output(self) -> np.ndarray:
         """Return the rows call's whole output buffer of the last :meth:`tighten` (a view)."""
@@ -164,8 +177,8 @@ class RobustQP:
         """
         if not self.variable_cost:
             return self.H, np.zeros(self.n_var)
-        H, g = (self._fn.output[sl] for sl in self._out[4:])
-        return H.reshape((self.n_var, self.n_var), order="F"), g
+        h, g = (self._fn.output[sl] for sl in self._out[3:5])
+        return h.reshape((self.n_var, self.n_var), order="F"), g
 
     def row_maps(self, args: list) -> tuple[np.ndarray, ...]:
         """(Z_c, z_0, Z_w, Z_e, Z_u) as numpy (matrices 2-D, z_0 1-D); for checks and tests."""
@@ -208,31 +221,48 @@ class RobustQP:
         return "rows in conflict (range units): " + ", ".join(parts)
 
 
-class QPSolver:
-    """One qpOASES instance (dense, positive definite Hessian) called through buffers.
+# DAQP's primal feasibility tolerance, as a share of the controller's solution check
+# (RMPCOptions.check_tol, range units, as the scaled rows): DAQP's default (1e-6) is above the
+# check's default (1e-8), so its solutions would be refused; two orders below the check leave
+# a margin (1e-10 by default).
+DAQP_TOL_SHARE = 1e-2
 
-    It carries qpOASES's hot start from one solve to the next: controller state, created per
-    mission by :meth:`RobustQP.new_solver`.
+# solvers whose CasADi interface keeps nothing from one solve to the next (checked bitwise)
+STATELESS = frozenset({"daqp"})
+# dual active-set solvers: every iterate is dual feasible, so a returned x that satisfies the
+# rows (the controller's check) is optimal, and the solver's statistics are read only when it
+# does not (to report why)
+DUAL_ACTIVE_SET = frozenset({"daqp"})
+
+# CasADi conic options of each QP solver: quiet, dense, failures reported (not raised).
+# qpOASES's working-set budget: 20 recalculations per variable and row (a reasoned bound,
+# far above the tens it uses on the dual tank's 20 x 100 QPs).
+QP_PLUGINS = {
+    "daqp": lambda n_var, n_rows, tol: {"daqp": {"primal_tol": DAQP_TOL_SHARE * tol}},
+    "qpoases": lambda n_var, n_rows, tol: {"printLevel": "none", "hessian_type": "posdef",
+                                      "sparse": False, "nWSR": 20 * (n_var + n_rows)},
+}
+
+
+class QPSolver:
+    """One dense QP solver instance (DAQP or qpOASES, positive definite Hessian) on buffers.
+
+    It carries the solver's hot start (qpOASES's) from one solve to the next: controller
+    state, created per mission by :meth:`RobustQP.new_solver`.
     """
 
-    def __init__(self, H: np.ndarray, n_rows: int, a: np.ndarray | None = None,
-                 lba: np.ndarray | None = None, uba: np.ndarray | None = None,
-                 h: np.ndarray | None = None, g: np.ndarray | None = None) -> None:
+    def __init__(self, H: np.ndarray, n_rows: int, plugin: str = "daqp",
+                 check_tol: float = 1e-8) -> None:
         n_var = H.shape[0]
         with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
-            self.fn = ca.conic("rmpc", "qpoases", {
+            self.fn = ca.conic("rmpc", plugin, {
                 "h": ca.Sparsity.dense(n_var, n_var), "a": ca.Sparsity.dense(n_rows, n_var)},
-                {"printLevel": "none", "error_on_fail": False, "hessian_type": "posdef",
-                 "sparse": False, "nWSR": 20 * (n_var + n_rows)})
+                {**QP_PLUGINS[plugin](n_var, n_rows, check_tol), "error_on_fail": False})
             self._buf, self._trigger = self.fn.buffer()
-        # a, lba, uba: views of the rows function's output buffer when given (no copy)
-        self.bound = a is not None
+        self.H = np.asarray(H, float).ravel(order="F").copy()
         self.arrays = {
-            "h": np.asarray(H, float).ravel(order="F").copy() if h is None else h,
-            "g": np.zeros(n_var) if g is None else g,
-            "a": np.zeros(n_rows * n_var) if a is None else a,
-            "lba": np.zeros(n_rows) if lba is None else lba,
-            "uba": np.zeros(n_rows) if uba is None else uba,
+            "h": self.H.copy(), "g": np.zeros(n_var), "a": np.zeros(n_rows * n_var),
+            "lba": np.zeros(n_rows), "uba": np.zeros(n_rows),
             "lbx": np.full(n_var, -np.inf), "ubx": np.full(n_var, np.inf),
             "x0": np.zeros(n_var), "lam_x0": np.zeros(n_var), "lam_a0": np.zeros(n_rows)}
         for name, arr in self.arrays.items():
@@ -240,19 +270,25 @@ class QPSolver:
         self.x = np.zeros(n_var)
         self._buf.set_res(self.fn.index_out("x"), memoryview(self.x))
 
-    def solve(self, A: np.ndarray | None = None, lba: np.ndarray | None = None,
-              uba: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
-        """Solve min C'HC/2 s.t. lba <= A C <= uba (uba raised to lba where the band is empty).
+    def solve(self, A: np.ndarray, lba: np.ndarray, uba: np.ndarray,
+              H: np.ndarray | None = None, g: np.ndarray | None = None) -> np.ndarray:
+        """Solve min C'HC/2 + g'C s.t. lba <= A C <= uba (H, g: the constant ones if None).
 
-        Bound to a rows function's output (``RobustQP.new_solver``), it reads the rows where
-        they are and takes no arguments.
+        Returns the solver's x (a copy); :meth:`stats` tells whether it succeeded.
         """
-        if A is not None:
-            self.arrays["a"][:] = A.ravel(order="F")
-            self.arrays["lba"][:] = lba
-            self.arrays["uba"][:] = np.maximum(uba, lba)
+        arrays = self.arrays
+        arrays["a"][:] = A.ravel(order="F")
+        arrays["lba"][:] = lba
+        arrays["uba"][:] = uba
+        if H is not None:
+            arrays["h"][:] = H.ravel(order="F")
+            arrays["g"][:] = g
         self._trigger()
-        return self.x.copy(), self._buf.stats()
+        return self.x.copy()
+
+    def stats(self) -> dict:
+        """Return the last solve's statistics (``success``, ``return_status``; about 5 us)."""
+        return self._buf.stats()
 
 
 @contextlib.contextmanager

@@ -16,15 +16,15 @@ at the last sample and constrains nothing).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from ccd.control.gain import LQRGain
-from ccd.control.protocol import ControllerOptions, StepOutcome, register_controller
-from ccd.control.qp import QPSolver, RobustQP
+from ccd.control.fused import FusedStep
+from ccd.control.gain import RANK_TOL, RICCATI_TOL, LQRGain
+from ccd.control.protocol import StepOutcome, register_controller
+from ccd.control.qp import DUAL_ACTIVE_SET, QPSolver, RobustQP
+from ccd.control.rmpc_options import RMPCOptions, resolve_compile
 from ccd.control.rows import row_groups, row_layout, step_parameters, step_parameters_tv
 from ccd.control.scaling import signal_ranges, weights
 from ccd.control.tube import Tube, empty_tube, hessians_function, propagate, tube_terms
@@ -32,142 +32,8 @@ from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_nam
 from ccd.linalg import Decomposition
 from ccd.model.plant import Packed, SampledPlant, linearize
 from ccd.model.problem import Problem
-from ccd.options import option
 
 __all__ = ["RMPCOptions", "RobustMPC", "RMPCState", "resolve_compile"]
-
-
-def resolve_compile(value: bool | None) -> bool:
-    """Return the effective ``compile`` option (None: ``ccd.compile.default_compile()``).
-
-    An explicit True without a C compiler is False in effect (and so recorded).
-    """
-    from ccd.compile import compiler_available, default_compile
-    if value is None:
-        return default_compile()
-    return bool(value) and compiler_available() is not None
-
-
-@dataclass(frozen=True)
-class RMPCOptions(ControllerOptions):
-    """Options of the robust MPC (``controller.*``).
-
-    Parameters
-    ----------
-    horizon : int
-        Prediction horizon N_p (samples); default 10.
-    solver : {"qpoases", "ipopt"}
-        ``"qpoases"``: the exact QP through CasADi's conic interface (default, fast);
-        ``"ipopt"``: the same robust problem built symbolically in CasADi Opti and solved by
-        IPOPT (the paper's YALMIP + IPOPT route; a reference, tens of times slower).
-    tube : {"horizon", "mission"}
-        ``"horizon"``: robust over the N_p-step horizon only (the paper, Eq. 5).
-        ``"mission"``: also robust to the deviation accumulated since the mission began.
-    bryson : bool
-        Scale the LQR and rMPC weights by the signals' ranges (Bryson's rule): Q_ii =
-        q_i / range(x_i)^2, R_jj = r_j / range(u_j)^2. With ``False`` the weights are the raw
-        multipliers (docs/robust-mpc.md: unscaled weights saturate the deployed loop).
-    lqr_q, lqr_r, cost_r : mapping name -> float, optional
-        Multipliers of the LQR state weights, LQR input weights and the rMPC effort weights
-        R of J_u = sum c_i' R c_i (default 1 for every signal; lqr_r and cost_r > 0).
-    check_tol : float
-        Largest violation (in units of each row's range) accepted when the returned C is
-        checked against the tightened rows; above it the step is infeasible.
-    curvature : bool
-        ``tube="mission"`` only: add to the tube, every step, a box for the linearisation
-        error, 0.5 D'|H_i|D per state i with H_i the Hessian of the one-step map in (x, u, d)
-        at the design run and D the tube's half-widths (an estimate). Off by default
-        (docs/robust-mpc.md).
-    backoff : mapping name -> (float, float), optional
-        Extra tightening of every predicted row of a group, (lower, upper) in the row's units
-        (a single float: both sides). Groups: a state or input name, ``"rate NAME"``,
-        ``"path NAME"``, an algebraic state's name, ``"terminal NAME"``. rCCD's ``calibrate``
-        sizes them (docs/robust-mpc.md).
-    linearization : {"step", "trajectory"}
-        ``"step"``: one linearisation at (x_k, u_{k-1}, d_k) held over the horizon (Alg. 1);
-        ``"trajectory"``: one per horizon step, at the points of the previous step's plan
-        (its inputs shifted by one, the states re-simulated on the nonlinear plant from x_k
-        under the previewed loads), so the rows follow the plant's nonlinearity along the
-        horizon; still one QP per step. The feedback gain is the LQR gain of the first
-        point's model. What linearisation error remains is the back-off's to cover
-        (``calibrate``; docs/robust-mpc.md).
-    output_cost : mapping name -> float, optional
-        A quadratic stage cost on named rows, added to the effort cost: sum over the horizon
-        of q (y / scale)^2 for each named row group y (a state, an input, ``"path NAME"``, an
-        algebraic state; scale as the rows': a state's range, ...), at the centre of W. So
-        closed-loop performance (a body's acceleration, a temperature's deviation) enters the
-        controller as well as the design. Default none: the paper's effort cost alone.
-    compile : bool, optional
-        Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``).
-        Default None: when a C compiler is found, unless the environment sets
-        ``CCD_COMPILE=0`` (which changes this default only); the effective value is recorded
-        in a result's ``stats["options"]``.
-    """
-
-    horizon: int = option(10, lo=1)
-    solver: Literal["qpoases", "ipopt"] = "qpoases"
-    tube: Literal["horizon", "mission"] = "horizon"
-    bryson: bool = True
-    lqr_q: Mapping[str, float] | None = None
-    lqr_r: Mapping[str, float] | None = None
-    cost_r: Mapping[str, float] | None = None
-    check_tol: float = option(1e-8, lo=0.0, lo_open=True)
-    curvature: bool = False
-    backoff: Mapping[str, float | tuple[float, float]] | None = None
-    compile: bool | None = None
-    linearization: Literal["step", "trajectory"] = "step"
-    output_cost: Mapping[str, float] | None = None
-
-    def check(self) -> None:
-        """Back-off values: a float >= 0 or a pair of them."""
-        for key, value in dict(self.backoff or {}).items():
-            _backoff_pair(key, value)
-        for name in ("lqr_r", "cost_r"):
-            for key, value in dict(getattr(self, name) or {}).items():
-                if not value > 0:
-                    raise ProblemDefinitionError(
-                        f"option {name}[{key!r}] = {value!r}; expected a number > 0 (R must "
-                        "be positive definite).")
-        for key, value in dict(self.output_cost or {}).items():
-            if not value >= 0:
-                raise ProblemDefinitionError(
-                    f"option output_cost[{key!r}] = {value!r}; expected a number >= 0.")
-        for key, value in dict(self.lqr_q or {}).items():
-            if value < 0:
-                raise ProblemDefinitionError(
-                    f"option lqr_q[{key!r}] = {value!r}; expected a number >= 0.")
-
-    def backoffs(self, problem: Problem) -> dict[str, tuple[float, float]]:
-        """Back-offs (lower, upper) per row group, in the rows' units.
-
-        The row groups are those of ``ccd.control.rows.row_groups``: a state, an input,
-        ``"rate NAME"``, ``"path NAME"``, an algebraic state, ``"terminal NAME"``.
-
-        Raises
-        ------
-        UnknownNameError
-            For a key that names no row group of the problem.
-        """
-        groups = row_groups(problem)
-        out = {}
-        for key, value in dict(self.backoff or {}).items():
-            if key not in groups:
-                raise unknown_name("backoff row", key, groups)
-            out[key] = tuple(float(v) for v in _backoff_pair(key, value))
-        return out
-
-
-def _backoff_pair(key: str, value) -> np.ndarray:
-    """(lower, upper) back-off from a float or a pair, checked (both >= 0, finite)."""
-    try:
-        pair = np.broadcast_to(np.asarray(value, float), (2,))
-    except (TypeError, ValueError):
-        pair = np.zeros(0)
-    if pair.size != 2 or not np.all(np.isfinite(pair)) or np.any(pair < 0):
-        raise ProblemDefinitionError(
-            f"backoff[{key!r}] = {value!r}; expected a float >= 0 or a pair (lower, upper) of "
-            "floats >= 0 in the state's units.")
-    return pair
 
 
 @dataclass(frozen=True)
@@ -181,7 +47,7 @@ class RMPCState:
     tube : Tube or None
         The mission tube (``tube="mission"``); None for the paper's horizon tube.
     qp : QPSolver or None
-        This mission's qpOASES instance, which hot-starts each step's QP from the last one
+        This mission's QP solver instance (qpOASES hot-starts each step's QP from the last one)
         (a fresh one per mission: ``RobustQP.new_solver``); None with ``solver="ipopt"``.
     plan : ndarray (N_p, n_u) or None
         ``linearization="trajectory"``: the inputs the last step planned for the next N_p
@@ -211,7 +77,7 @@ class RobustMPC:
         if opt.solver == "ipopt" and (opt.tube != "horizon" or opt.linearization != "step"):
             raise ProblemDefinitionError(
                 "solver='ipopt' (the NLP reference) supports tube='horizon' and "
-                "linearization='step' only; use solver='qpoases' for the others.")
+                "linearization='step' only; use solver='daqp' or 'qpoases' for the others.")
         self.problem, self.options = problem, opt
         self.plant = plant or SampledPlant(problem)
         self.compile = resolve_compile(opt.compile)
@@ -242,12 +108,25 @@ class RobustMPC:
                            self.u_range, self.compile)
         self.time_varying = opt.linearization == "trajectory"
         self.qp = RobustQP(problem, self.rows, self.N, self.R_cost, self.w_c, self.w_r,
-                           with_qp=opt.solver == "qpoases", compile=self.compile,
-                           time_varying=self.time_varying, row_cost=row_cost)
+                           qp_solver=None if opt.solver == "ipopt" else opt.solver,
+                           compile=self.compile,
+                           time_varying=self.time_varying, row_cost=row_cost,
+                           check_tol=opt.check_tol)
         if row_cost is not None and opt.solver == "ipopt":
             raise ProblemDefinitionError(
-                "option output_cost needs solver='qpoases' (the NLP reference minimises the "
-                "effort cost only).")
+                "option output_cost needs solver='daqp' or 'qpoases' (the NLP reference "
+                "minimises the effort cost only).")
+        # the fused step (one compiled call) serves linearization="step" on an SX plant; with
+        # an output cost and the mission tube the cost's gradient depends on the tube's
+        # shift, which the fused call does not take: those steps go step by step
+        self._fusable = (opt.solver != "ipopt" and not self.time_varying
+                         and self.plant.lin.is_a("SXFunction")
+                         and not (self.qp.variable_cost and opt.tube == "mission"))
+        # built on first use per controllable dimension and never changed after: a memo of
+        # pure functions, not state (as LQRGain's)
+        self._fused: dict[int, FusedStep] = {}
+        self._H_half = self.qp.H / 2
+        self._dual_qp = opt.solver in DUAL_ACTIVE_SET
         self._no_tube = np.zeros(self.rows.size)
         self._no_tube.setflags(write=False)
         self._nlp = None
@@ -294,7 +173,13 @@ class RobustMPC:
         x = np.asarray(x, float)
         u_e = np.asarray(u_prev, float)
         d_e = preview[0]
-        if self.time_varying:
+        n_active = min(self.N, pr.n_steps - k)
+        terminal_step = pr.n_steps - k if pr.n_terminal and pr.n_steps - k <= self.N else -1
+        fused = self._fused_step(x, u_e, preview, p, state, n_active, terminal_step)
+        if fused is not None:
+            lin, K, dec = fused, fused.K, state.decomposition  # lin: its A, B, E, g
+            n_c = dec.n_controllable
+        elif self.time_varying:
             lins, x_bar, u_bar, end = self._plan(k, x, u_e, preview, p, state.plan)
             lin = lins[0]
         else:
@@ -303,51 +188,74 @@ class RobustMPC:
         def fail(reason, K=None, **info):
             K = np.zeros((pr.n_u, pr.n_x)) if K is None else K
             return StepOutcome(False, reason, u_e, np.zeros(pr.n_u), K, x, u_e, info), state
-        if not (np.all(np.isfinite(lin.A)) and np.all(np.isfinite(lin.g))):
-            return fail("linearisation is not finite at this point")
-        if self.time_varying and not all(np.all(np.isfinite(v.A)) and np.all(np.isfinite(v.g))
-                                         and np.all(np.isfinite(v.h)) for v in lins):
-            return fail("linearisation is not finite along the plan (the plan leaves the "
-                        "plant's domain)")
-        try:
-            K, n_c, dec = self.lqr.gain(lin, state.decomposition)
-        except NotStabilizableError as exc:
-            return fail(f"LQR: {exc}")
-        n_active = min(self.N, pr.n_steps - k)
-        terminal_step = pr.n_steps - k if pr.n_terminal and pr.n_steps - k <= self.N else -1
-        if self.time_varying:
-            args = self.qp.args(step_parameters_tv(pr, lins, K, x_bar, u_bar,
-                                                   np.asarray(u_prev, float), end))
+        if fused is None:
+            if not (np.all(np.isfinite(lin.A)) and np.all(np.isfinite(lin.g))):
+                return fail("linearisation is not finite at this point")
+            if self.time_varying and not all(
+                    np.all(np.isfinite(v.A)) and np.all(np.isfinite(v.g))
+                    and np.all(np.isfinite(v.h)) for v in lins):
+                return fail("linearisation is not finite along the plan (the plan leaves the "
+                            "plant's domain)")
+            try:
+                K, n_c, dec = self.lqr.gain(lin, state.decomposition)
+            except NotStabilizableError as exc:
+                return fail(f"LQR: {exc}")
+        if fused is not None:  # the whole model again, on the slow path only
+            def make_args():
+                return self.qp.args(step_parameters(pr, linearize(self.lin, x, u_e, d_e, p),
+                                                    K, preview, x, u_e, d_e))
+        elif not self.time_varying:
+            def make_args():
+                return self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
         else:
-            args = self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
+            def make_args():
+                return self.qp.args(step_parameters_tv(pr, lins, K, x_bar, u_bar, u_e, end))
         t_margin = t_shift = self._no_tube
-        if state.tube is not None and state.tube.G.shape[1]:
-            t_margin, t_shift = tube_terms(*self.qp.tube_maps(args), state.tube)
-        A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
-                                           self.rows.ub, t_margin, t_shift)
-        if np.isnan(self.qp.last_output()).any():  # NaN rows (inf bounds are inactive rows)
+        if fused is not None:
+            lba, uba = fused.lba, fused.uba
+            if state.tube is not None and state.tube.G.shape[1]:
+                # the tightened bounds are affine in the tube's margin and shift
+                t_margin, t_shift = tube_terms(fused.Ze, fused.Zu, state.tube)
+                lba = lba + (t_margin - t_shift) / self.rows.scale
+                uba = uba - (t_margin + t_shift) / self.rows.scale
+            A, lba, uba, gap = self.qp.qp_rows(fused.a, lba, uba)
+            H, g = fused.H, fused.h_g
+            args = None
+        else:
+            args = make_args()
+            if state.tube is not None and state.tube.G.shape[1]:
+                t_margin, t_shift = tube_terms(*self.qp.tube_maps(args), state.tube)
+            A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
+                                               self.rows.ub, t_margin, t_shift)
+            H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
+        # NaN rows (inf bounds are inactive rows: a sum is NaN only with a NaN)
+        if np.isnan(A.sum()) or np.isnan(lba.sum()) or np.isnan(uba.sum()):
             return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
+        status = ""
         if self._nlp is None:
-            C, stats = state.qp.solve() if state.qp.bound else state.qp.solve(A, lba, uba)
-            status = str(stats.get("return_status", ""))
-            if not stats.get("success", False):  # diagnose on the slow path
-                why = self._diagnose(args, n_active, t_margin, t_shift, status, terminal_step)
-                return fail(why, K, n_controllable=n_c)
+            C = state.qp.solve(A, lba, uba, H, g)
             az = A @ C
-            viol_rows = np.maximum(lba - az, az - uba)
+            viol = float(np.max(np.maximum(lba - az, az - uba)))  # NaN when C is
+            if not (viol <= opt.check_tol and self._dual_qp):
+                stats = state.qp.stats()
+                status = str(stats.get("return_status", ""))
+                if not stats.get("success", False):  # diagnose on the slow path
+                    why = self._diagnose(args if args is not None else make_args(), n_active,
+                                         t_margin, t_shift, status, terminal_step)
+                    return fail(why, K, n_controllable=n_c)
+                viol_rows = np.maximum(lba - az, az - uba)
         else:
             C, _, status = self._nlp.solve(step_parameters(pr, lin, K, preview, x, u_e, d_e),
                                            n_active, terminal_step)
-            viol_rows = None
+            if C is not None and np.all(np.isfinite(C)):
+                Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
+                z = Zc @ C / self.rows.scale
+                viol_rows = np.maximum(lo - z, z - hi)
+                viol = float(np.max(viol_rows))
         if C is None or not np.all(np.isfinite(C)):
             return fail(f"{opt.solver}: {status}", K, n_controllable=n_c)
-        if viol_rows is None:
-            Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
-            z = Zc @ C / self.rows.scale
-            viol_rows = np.maximum(lo - z, z - hi)
-        viol = float(np.max(viol_rows))
         if viol > opt.check_tol:
             worst = int(np.argmax(viol_rows))
             return fail(f"robust problem infeasible: the {opt.solver} solution violates "
@@ -356,7 +264,7 @@ class RobustMPC:
         c0 = C[: pr.n_u]
         outcome = StepOutcome(True, "", u_e + c0, c0, K, x, u_e,
                               {"status": status, "violation": viol, "n_controllable": n_c,
-                               "cost": self._cost(C), "C": C})
+                               "cost": self._cost(C, H, g), "C": C})
         tube = state.tube
         if tube is not None:
             tube = self._next_tube(tube, lin, K, (x, u_e + c0, d_e, p))
@@ -367,12 +275,35 @@ class RobustMPC:
         return outcome, RMPCState(decomposition=dec, tube=tube, qp=state.qp, plan=plan)
 
     # ------------------------------------------------------------------ helpers
-    def _cost(self, C) -> float:
+    def _cost(self, C, H=None, g=None) -> float:
         """Return the QP's objective at C (without the output cost's constant)."""
-        if not self.qp.variable_cost:
-            return float(C @ (self.qp.H / 2) @ C)
-        H, g = self.qp.cost()
+        if H is None:
+            return float(C @ self._H_half @ C)
         return float(C @ (H / 2) @ C + g @ C)
+
+    def _fused_step(self, x, u_e, preview, p, state: RMPCState, n_active: int,
+                    terminal_step: int):
+        """Return the step in one compiled call (``ccd.control.fused``), or None.
+
+        None when the last decomposition no longer holds (the step-by-step path then redoes
+        it) or the call does not apply.
+        """
+        dec = state.decomposition
+        if not self._fusable or dec is None or not dec.n_controllable:
+            return None
+        fn = self._fused.get(dec.n_controllable)
+        if fn is None:
+            fn = FusedStep(self.problem, self.plant.lin, self.qp, dec.n_controllable,
+                           self.Q, self.R, self.x_range, self.u_range,
+                           tube=self.options.tube == "mission", compile=self.compile)
+            self._fused[dec.n_controllable] = fn
+        out = fn(x, u_e, preview, p, dec, n_active, terminal_step, self.rows.lb, self.rows.ub)
+        # a sum is finite only when every term is (an overflow falls back too: the pieces
+        # then check each entry)
+        if not (out.coupling <= RANK_TOL and out.residual <= RICCATI_TOL
+                and np.isfinite(out.A.sum() + out.g.sum())):
+            return None
+        return out
 
     def _plan(self, k, x, u_prev, preview, p, plan):
         """Linearisations along the plan.
@@ -422,7 +353,7 @@ class RobustMPC:
         Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
         if np.max(lo - hi) > self.options.check_tol:
             return self._empty_band(lo - hi)
-        return (f"robust QP infeasible (qpOASES: {status}); "
+        return (f"robust QP infeasible ({self.options.solver}: {status}); "
                 f"{self.qp.conflict(Zc, lo, hi, self.options.check_tol)}")
 
     def _next_tube(self, tube: Tube, lin, K, point) -> Tube:

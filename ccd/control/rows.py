@@ -30,7 +30,7 @@ from ccd.model.plant import path_bounds, path_labels
 from ccd.model.problem import Problem
 
 __all__ = ["RowLayout", "row_layout", "row_groups", "symbolic_parameters", "symbolic_rows",
-           "step_parameters", "step_parameters_tv",
+           "step_parameters", "step_parameters_tv", "model_parameters",
            "row_maps_function", "KINDS"]
 
 KINDS = ("state", "input", "rate", "path", "terminal")  # RowLayout.kind indexes this tuple
@@ -181,6 +181,15 @@ def _placeholders(n_x: int, n_u: int, n_d: int) -> tuple[np.ndarray, ...]:
 
 def step_parameters(problem: Problem, lin, K, preview, x_e, u_e, d_e) -> dict:
     """Numeric values of the step's parameters, keyed like :func:`symbolic_parameters`."""
+    return model_parameters(problem, lin, K, (np.asarray(preview) - d_e).T, x_e, u_e)
+
+
+def model_parameters(problem: Problem, lin, K, dd, x_e, u_e) -> dict:
+    """Return the step's parameters from a linearisation, a gain and the preview's dd.
+
+    The values may be numpy arrays or CasADi symbols (the fused step builds them
+    symbolically); an absent group (no path rows, no terminal rows) gets a zero row.
+    """
     if problem.n_path + problem.n_z:
         h = (lin.h, lin.Hx, lin.Hu, lin.Hd)
     else:
@@ -188,7 +197,7 @@ def step_parameters(problem: Problem, lin, K, preview, x_e, u_e, d_e) -> dict:
     t = ((lin.t, lin.Tx, lin.Tu, lin.Td) if problem.n_terminal
          else _placeholders(problem.n_x, problem.n_u, problem.n_d))
     return {"A": lin.A, "B": lin.B, "E": lin.E, "g": lin.g, "K": K,
-            "dd": (np.asarray(preview) - d_e).T, "x_e": x_e, "u_e": u_e, "u_prev": u_e,
+            "dd": dd, "x_e": x_e, "u_e": u_e, "u_prev": u_e,
             "h": h[0], "Hx": h[1], "Hu": h[2], "Hd": h[3],
             "t": t[0], "Tx": t[1], "Tu": t[2], "Td": t[3]}
 

@@ -155,7 +155,7 @@ class Evaluator:
             x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
             over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
             excess = np.max(over / self.x_range)
-            if not np.all(np.isfinite(x_next)) or excess > 1e-9:
+            if not excess <= 1e-9:  # also a NaN or infinite x_next
                 worst = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
                 excess = excess if np.isfinite(excess) else 1.0
                 return stop(k, (n - k) / n + float(excess),

@@ -16,6 +16,10 @@ Constraint handed to the search:
   ((n_t - k_fail)/n_t, 0 when feasible) plus the scaled state violation of x_{k+1} when that
   was the cause, under a progressive barrier: the search may start from the OL CCD design,
   which is infeasible for the robust problem, and trade feasibility progress for objective.
+
+This module holds the options (:class:`RCCDOptions`) and the run (:func:`run`: the checkpoint
+journal, the executor, the signals); one search is in ``ccd.methods.rccd_search`` and the
+back-off calibration in ``ccd.methods.rccd_calibration``.
 """
 
 from __future__ import annotations
@@ -31,18 +35,26 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from ccd import progress, signals
+from ccd import signals
 from ccd.control.protocol import CONTROLLERS, ControllerOptions
 from ccd.control.rmpc import RMPCOptions, resolve_compile
 from ccd.errors import ProblemDefinitionError, unknown_name
-from ccd.methods import finish, register_method, warn_user
-from ccd.methods.blackbox import BlockEvaluator, Pool, default_workers, safe_evaluate
-from ccd.methods.evaluation import Evaluator, decision_bounds
+from ccd.methods import finish, register_method
+from ccd.methods.evaluation import decision_bounds
+from ccd.methods.rccd_calibration import _calibrate
+from ccd.methods.rccd_search import (  # noqa: F401 (_finish, _minimize, _start: one search)
+    _EXECUTORS,
+    _JOURNALS,
+    _finish,
+    _minimize,
+    _search,
+    _start,
+)
 from ccd.model.plant import Discretisation
 from ccd.model.problem import Problem
 from ccd.options import Options, as_dict, option
-from ccd.result import ProblemSummary, Result, Status, core_stats, provenance
-from ccd.search import SEARCHES, SearchOptions, SearchOutcome
+from ccd.result import Result, Status
+from ccd.search import SEARCHES, SearchOptions
 from ccd.search.nomad import NomadOptions
 
 log = logging.getLogger("ccd")
@@ -265,33 +277,6 @@ class RCCDOptions(Options):
                                    progress=False)
 
 
-def _start(problem: Problem, options: RCCDOptions) -> tuple[np.ndarray, str]:
-    lb, ub = decision_bounds(problem)
-    if isinstance(options.start, Result):
-        r = options.start
-        return np.clip(np.concatenate([r.p, r.x0, r.u0]), lb, ub), f"{r.method} design given"
-    if not isinstance(options.start, str):
-        z = np.asarray(options.start, float).reshape(-1)
-        if z.size != lb.size or not np.all(np.isfinite(z)):
-            raise ProblemDefinitionError(
-                f"start has {z.size} values; expected {lb.size} finite numbers (p, x0, u0).")
-        return np.clip(z, lb, ub), "given decision vector"
-    if options.start == "midpoint":
-        return 0.5 * (lb + ub), "midpoint of the bounds"
-    from ccd.methods import make_options
-    from ccd.methods.olccd import run as run_olccd
-    ol = run_olccd(problem, make_options("olccd", discretisation=options.discretisation,
-                                         on_failure="warn"))
-    if not ol.status.ok:
-        return 0.5 * (lb + ub), f"midpoint of the bounds (OL CCD failed: {ol.message})"
-    z = np.concatenate([ol.p, ol.x0, ol.u0])
-    return np.clip(z, lb, ub), f"OL CCD design (J = {ol.objective:.4f})"
-
-
-_JOURNALS: list = []  # the checkpoint journal of the run in progress (read by _search)
-_EXECUTORS: list = []  # the executor of the run in progress, None for local processes
-
-
 def run(problem: Problem, options: RCCDOptions) -> Result:
     """Solve rCCD (see the module docstring), with the back-off calibration if asked.
 
@@ -310,7 +295,7 @@ def run(problem: Problem, options: RCCDOptions) -> Result:
             result = _search(problem, options)
             if options.calibrate_rounds and result.status.ok \
                     and result.status is not Status.INTERRUPTED:
-                result = _calibrate(problem, options, result, t0)
+                result = _calibrate(problem, options, result, t0, _search)
             stopped_by = signals.requested()
     finally:
         _JOURNALS.pop()
@@ -354,177 +339,6 @@ def _journal(problem: Problem, options: RCCDOptions):
     replay = Journal.read(options.resume, header) if options.resume is not None else None
     return Journal(options.checkpoint or options.resume, options.checkpoint_every, header,
                    replay)
-
-
-def _calibrate(problem: Problem, options: RCCDOptions, result: Result, t0: float) -> Result:
-    """Grow the back-offs until the adversarial check passes (``calibrate`` option)."""
-    from ccd.analysis.adversarial import adversarial
-    backoff = {k: list(v) for k, v in options.controller.backoffs(problem).items()}
-    budget = options.calibrate_evals or max(options.search.max_evals // 2, 1)
-    rounds, evals = [], 0
-    for rnd in range(options.calibrate_rounds + 1):
-        evals += int(result.stats.get("evaluations", 0))
-        interrupted = result.status is Status.INTERRUPTED  # Ctrl-C: keep it, check nothing
-        check = None if interrupted else adversarial(
-            result, problem, integrator=options.discretisation)
-        rounds.append({"round": rnd, "objective": result.objective,
-                       "backoff": {k: [float(v[0]), float(v[1])] for k, v in backoff.items()},
-                       "adversarial": None if check is None else check.summary()})
-        if check is None or not check.excess or rnd == options.calibrate_rounds:
-            break
-        log.info("rccd calibration round %d: J = %.6g, adversarial worst %.3g of a range",
-                 rnd, result.objective, check.worst)
-        for key, excess in check.excess.items():  # "GROUP lower" / "GROUP upper", row units
-            group, side = key.rsplit(" ", 1)
-            pair = backoff.setdefault(group, [0.0, 0.0])
-            pair[0 if side == "lower" else 1] += options.calibrate_safety * min(excess, 1e300)
-        nxt = _search(problem, dataclasses.replace(
-            options, controller=dataclasses.replace(
-                options.controller, backoff={k: tuple(v) for k, v in backoff.items()}),
-            search=dataclasses.replace(options.search, max_evals=budget), start=result,
-            calibrate=0), label=f"rccd back-off round {rnd + 1}")
-        if not nxt.status.ok:  # keep the last design that the search could hold
-            evals += int(nxt.stats.get("evaluations", 0))
-            rounds[-1]["next"] = f"re-solve failed: {nxt.message}"
-            break
-        result = nxt
-    last = rounds[-1]["adversarial"]
-    passed = last is not None and not last["excess"]
-    n_rounds = len(rounds) - 1
-    if passed:
-        note = f"adversarial check passed after {n_rounds} back-off round(s)"
-    elif last is None:
-        note = f"interrupted in back-off round {n_rounds}: the adversarial check was not run"
-    else:
-        note = (f"adversarial check still fails by {last['worst']:.3g} of a range after "
-                f"{n_rounds} back-off round(s)")
-    if not passed:
-        log.warning("rccd: %s", note)
-        warn_user(f"rccd: {note}")
-    stats = {**result.stats, "calibration": rounds, "calibration_passed": passed,
-             "evaluations_total": evals, "t_total_all_s": time.perf_counter() - t0,
-             "options": options.effective()}
-    return dataclasses.replace(result, stats=stats, message=f"{result.message}; {note}")
-
-
-def _search(problem: Problem, options: RCCDOptions, label: str = "rccd") -> Result:
-    """One search (with the binary mode's phase one); ``label`` names its progress bar."""
-    from threadpoolctl import threadpool_limits
-    t0 = time.perf_counter()
-    evaluator = Evaluator(problem, options)
-    lb, ub = decision_bounds(problem)
-    z0, start_note = _start(problem, options)
-    free = lb < ub  # fixed variables (lb == ub) leave the search
-    so = options.search
-    search = SEARCHES.factory(SEARCHES.name_of(so))(so)
-    executor = _EXECUTORS[-1] if _EXECUTORS else None
-    workers = executor.workers if executor is not None else default_workers(options.workers)
-    stats: dict = {"start": start_note, "workers": workers, "constraint": options.constraint,
-                   "free_variables": int(free.sum())}
-    # One BLAS thread in this process too, as in the workers: evaluations are then bitwise
-    # identical whichever process runs them.
-    limits = threadpool_limits(1)
-    pool = Pool(workers, Evaluator, (problem, options), evaluator, executor=executor)
-    if executor is not None:
-        stats["executor"] = executor.describe()
-    journal = _JOURNALS[-1] if _JOURNALS else None
-    bar = progress.bar(so.max_evals, label, "eval") if options.progress else None
-    try:
-        binary = options.constraint == "binary"
-        phase_evals, budget = 0, so.max_evals
-        if binary:
-            # the start's own check is an evaluation of the budget (max_evals is exact)
-            phase_evals, budget = 1, budget - 1
-            stats["start_check_evals"] = 1
-        if binary and safe_evaluate(evaluator, z0)[1] > 0:
-            # phase one: from the start, minimise the graded violation until it reaches 0
-            first = BlockEvaluator(pool, z0, free, budget=max(budget // 3, 1), bar=bar,
-                                   journal=journal and journal.segment(f"{label} phase one"))
-            outcome = _minimize(search, first, z0, lb, ub, so.seed, stop_if_feasible=True)
-            phase_evals += len(first.history)
-            stats["phase_one_evals"] = len(first.history)
-            if first.best is None:
-                return _finish(problem, options, evaluator, outcome, first, t0, stats, 1)
-            z0 = first.best[0]
-        blocks = BlockEvaluator(pool, z0, free, binary=binary, bar=bar,
-                                budget=max(so.max_evals - phase_evals, 1),
-                                journal=journal and journal.segment(label))
-        outcome = _minimize(search, blocks, z0, lb, ub, so.seed, extreme_barrier=binary)
-        return _finish(problem, options, evaluator, outcome, blocks, t0, stats, phase_evals)
-    finally:
-        limits.restore_original_limits()
-        pool.close()
-        if bar is not None:
-            bar.close()
-        if journal is not None:
-            journal.flush()
-
-
-def _minimize(search, blocks: BlockEvaluator, z0, lb, ub, seed, **kind) -> SearchOutcome:
-    """Run the search over the free coordinates (or evaluate z0 alone when none is free)."""
-    free = blocks.free
-    if not free.any():
-        blocks([z0[free]])
-        return SearchOutcome("no free decision variable: the start evaluated", True,
-                             blocks.interrupted)
-    outcome = search.minimize(blocks, z0[free], lb[free], ub[free], blocks.budget, seed, **kind)
-    if blocks.interrupted and not outcome.interrupted:
-        outcome = dataclasses.replace(outcome, interrupted=True)
-    return outcome
-
-
-def _finish(problem, options, evaluator, outcome: SearchOutcome, blocks: BlockEvaluator, t0,
-            stats, phase_evals: int = 0) -> Result:
-    n_evals = len(blocks.history) + phase_evals
-    if blocks.best is not None:
-        z = blocks.best[0]
-        if outcome.interrupted:
-            status, message = Status.INTERRUPTED, "interrupted: best feasible design so far"
-        elif outcome.converged:
-            status, message = Status.SUCCESS, f"search converged: {outcome.stop_reason}"
-        else:
-            status, message = Status.BUDGET, f"search stopped: {outcome.stop_reason or 'budget'}"
-    else:
-        z = blocks.best_infeasible[0] if blocks.best_infeasible else blocks.z_fixed
-        why = blocks.best_infeasible[3] if blocks.best_infeasible else "no evaluation"
-        status = Status.INTERRUPTED if outcome.interrupted else Status.INFEASIBLE
-        message = f"no robustly feasible design found; closest: {why}"
-    if blocks.errors:
-        message += (f"; {blocks.errors} of {len(blocks.history)} evaluations raised an "
-                    f"exception (first: {blocks.first_error})")
-        warn_user(f"rccd: {blocks.errors} evaluations raised an exception, counted as "
-                  f"infeasible; first: {blocks.first_error}")
-    try:
-        ev = evaluator.evaluate(z, record=True)
-    except Exception as exc:  # reported, never a crash: the design is kept without a run
-        ev = None
-        message += f"; the design run raised {type(exc).__name__}: {exc}"
-    p, x0, u0 = evaluator.split(z)
-    n = problem.n_steps
-    if ev is None or ev.x is None:  # infeasible best: keep what the design run reached
-        x = np.full((n + 1, problem.n_x), np.nan)
-        x[0] = x0
-        u = np.full((n, problem.n_u), np.nan)
-        policy = None
-        objective = float(blocks.best_infeasible[1]) if ev is None and blocks.best_infeasible \
-            else (ev.objective if ev is not None else np.nan)
-    else:
-        x, u, policy, objective = ev.x, ev.u, ev.schedule, ev.objective
-    t_total = time.perf_counter() - t0
-    stats.update(core_stats(
-        evaluations=n_evals, t_total_s=t_total, stop_reason=outcome.stop_reason,
-        trace=[list(t) for t in blocks.trace], options=options.effective()))
-    stats.update({"feasible_share": blocks.n_feasible / max(len(blocks.history), 1),
-                  "evaluation_errors": blocks.errors})
-    result = Result(
-        method="rccd", status=status, message=message, objective=objective, p=p, x0=x0,
-        u0=u0, t=problem.t, x=x, u=u, d=np.array(evaluator.D),
-        problem=ProblemSummary.from_problem(problem, dict(problem.build_options)),
-        policy=policy, stats=stats, provenance=provenance(),
-    )
-    log.info("rccd: %s, objective %.6g, %d evaluations in %.1f s", message, objective,
-             n_evals, t_total)
-    return result
 
 
 register_method("rccd", run, RCCDOptions)

@@ -12,15 +12,16 @@ dx/dt = f(x, z, u, d, p) with 0 = g(x, z, u, d, p) and dg/dz nonsingular. The ob
 
 each trajectory term optional, with terminal rows psi(x_N, z_N, p) inside their bounds. For an
 ODE every function simply omits z.
+
+The fields are checked at construction by ``ccd.model.validation`` (the functions by
+``ccd.model.checks``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
@@ -28,11 +29,11 @@ import numpy as np
 
 from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.model.signal import Signal, frozen_array
+from ccd.model.validation import GROUPS, check_fields, checked_profile
 
 __all__ = ["Signal", "Problem"]
 
 _frozen_array = frozen_array  # the name of earlier versions
-GROUPS = ("states", "algebraic", "inputs", "disturbances", "params", "terminal_rows")
 
 
 def _as_vector(expr: Any) -> Any:
@@ -142,58 +143,7 @@ class Problem:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
-        for group in GROUPS:
-            sigs = tuple(getattr(self, group))
-            if not all(isinstance(s, Signal) for s in sigs):
-                raise ProblemDefinitionError(f"{group} must be a tuple of Signal; got {sigs!r}.")
-            object.__setattr__(self, group, sigs)
-        if not self.states or not self.inputs:
-            raise ProblemDefinitionError("a problem needs at least one state and one input.")
-        names = [s.name for g in GROUPS[:5] for s in getattr(self, g)]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ProblemDefinitionError(f"signal names {dup} are used twice; expected unique.")
-        if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0):
-            raise ProblemDefinitionError(f"dt = {self.dt!r}; expected a positive number (s).")
-        object.__setattr__(self, "dt", float(self.dt))
-        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int | np.integer) \
-                or self.n_steps < 1:
-            raise ProblemDefinitionError(f"n_steps = {self.n_steps!r}; expected an int >= 1.")
-        object.__setattr__(self, "n_steps", int(self.n_steps))
-        n_d = len(self.disturbances)
-        object.__setattr__(self, "d_nominal",
-                           self._check_profile("d_nominal", self.d_nominal))
-        object.__setattr__(self, "w_lb", frozen_array(self.w_lb, "w_lb", (n_d,)))
-        object.__setattr__(self, "w_ub", frozen_array(self.w_ub, "w_ub", (n_d,)))
-        bad = np.flatnonzero(self.w_lb > self.w_ub)
-        if bad.size:
-            i = int(bad[0])
-            raise ProblemDefinitionError(
-                f"w_lb[{self.disturbances[i].name}] = {self.w_lb[i]} > "
-                f"w_ub[{self.disturbances[i].name}] = {self.w_ub[i]}; expected w_lb <= w_ub."
-            )
-        profiles = {}
-        for key, value in dict(self.profiles).items():
-            if key == "nominal":
-                raise ProblemDefinitionError(
-                    "profiles may not redefine 'nominal'; it is always d_nominal."
-                )
-            profiles[key] = self._check_profile(f"profiles[{key!r}]", value)
-        object.__setattr__(self, "profiles", MappingProxyType(profiles))
-        object.__setattr__(self, "constants", MappingProxyType(
-            {str(k): float(v) for k, v in dict(self.constants).items()}))
-        object.__setattr__(self, "path_names", tuple(self.path_names))
-        if bool(self.algebraic) != (self.alg is not None):
-            raise ProblemDefinitionError(
-                "algebraic and alg go together: a DAE declares its algebraic states and the "
-                f"function of their residuals (got {len(self.algebraic)} algebraic states and "
-                f"alg={'a function' if self.alg is not None else None}).")
-        if bool(self.terminal_rows) != (self.terminal is not None):
-            raise ProblemDefinitionError(
-                "terminal and terminal_rows go together: the function psi(x_N, ...) and one "
-                f"Signal (name, unit, bounds) per row (got {len(self.terminal_rows)} rows).")
-        from ccd.model.checks import check_functions
-        check_functions(self)
+        check_fields(self)
 
     def _midpoint(self, group: str) -> np.ndarray:
         sigs = self._group(group)
@@ -214,31 +164,7 @@ class Problem:
             Naming ``label``, the first offending entry (step and signal) and what was
             expected.
         """
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ProblemDefinitionError(
-                f"{label} = {value!r:.80}; expected an array ({self.n_steps}, {self.n_d}) of "
-                "numbers.") from exc
-        if arr.shape != (self.n_steps, self.n_d):
-            raise ProblemDefinitionError(
-                f"{label} has shape {arr.shape}; expected ({self.n_steps}, {self.n_d}) "
-                f"(n_steps, one column per disturbance: {', '.join(self.names('disturbances'))}).")
-        bad = np.argwhere(~np.isfinite(arr))
-        if bad.size:
-            k, j = (int(i) for i in bad[0])
-            raise ProblemDefinitionError(
-                f"{label}[{k}, {self.disturbances[j].name}] = {arr[k, j]}; expected finite "
-                f"numbers (index ({k}, {j})).")
-        out = np.argwhere((arr < self.lb("disturbances")) | (arr > self.ub("disturbances")))
-        if out.size:
-            k, j = (int(i) for i in out[0])
-            sig = self.disturbances[j]
-            raise ProblemDefinitionError(
-                f"{label}[{k}, {sig.name}] = {arr[k, j]} {sig.unit} lies outside the declared "
-                f"range [{sig.lb}, {sig.ub}] of {sig.name}.")
-        arr.setflags(write=False)
-        return arr
+        return checked_profile(self, label, value)
 
     _check_profile = check_profile
 

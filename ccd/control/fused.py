@@ -1,0 +1,139 @@
+"""The robust MPC's step as one compiled call: linearisation, gain, robust rows, tightening.
+
+While the previous step's staircase decomposition still holds (the common case: it is redone
+only when the controllable subspace moves), a step of ``linearization="step"`` needs the
+linearisation at (x_k, u_{k-1}, d_k), the LQR gain of the known decomposition, the robust rows
+of the horizon and their tightening. Called one by one, each costs its own argument packing in
+Python, which was more than their arithmetic (docs/performance.md). :class:`FusedStep` builds
+them as one SX function with one flat input and one flat output, compiled to C, per
+controllable dimension n_c; it also returns the checks that decide whether the decomposition
+still holds (its coupling blocks, the Riccati residual), so the controller falls back to the
+step-by-step path exactly where that path would have redone the decomposition.
+
+The mission tube's margin and shift depend on this step's gain (through the rows'
+sensitivities Z_e, Z_u, also returned): the caller adds them to the tightened bounds,
+which are affine in them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ccd.control.qp import RobustQP
+from ccd.control.rows import model_parameters
+from ccd.linalg import Decomposition, lqr_gain_function
+from ccd.model.calls import FlatCall, flat_function, flat_slices
+from ccd.model.plant import Linearization
+
+__all__ = ["FusedStep", "FusedOutcome"]
+
+_LIN_NAMES = ("g", "A", "B", "E", "h", "Hx", "Hu", "Hd", "t", "Tx", "Tu", "Td")
+
+
+@dataclass(frozen=True)
+class FusedOutcome:
+    """What one fused call produced (copies, safe to keep).
+
+    ``A``, ``B``, ``E``, ``g``: the linear model (``ccd.model.plant.Linearization``'s); ``a``
+    the scaled row matrix (flat, column-major), ``lba``, ``uba`` the tightened bounds
+    (without a mission tube's terms); ``Ze``, ``Zu`` the rows' sensitivities (mission tube);
+    ``H``, ``h_g`` the QP's Hessian and gradient with an output cost.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    g: np.ndarray
+    K: np.ndarray
+    coupling: float
+    residual: float
+    a: np.ndarray
+    lba: np.ndarray
+    uba: np.ndarray
+    Ze: np.ndarray | None
+    Zu: np.ndarray | None
+    H: np.ndarray | None
+    h_g: np.ndarray | None
+
+
+class FusedStep:
+    """One compiled call per step for a known decomposition with n_c controllable directions.
+
+    Parameters
+    ----------
+    problem : Problem
+    lin : casadi.SXFunction
+        The sampled plant's linearisation ``(x, u, d, p) -> (g, A, B, E, h, ..., Td)``.
+    qp : RobustQP
+        The rows and their tightening (its ``rows_function``, ``tube_function``).
+    n_c : int
+        Controllable dimension of the decompositions this call serves.
+    Q, R, x_range, u_range : ndarray
+        The LQR weights and the staircase's scales (as ``ccd.control.gain.LQRGain``).
+    tube : bool
+        Also return the rows' sensitivities Z_e, Z_u (the mission tube).
+    compile : bool
+    """
+
+    def __init__(self, problem, lin: ca.Function, qp: RobustQP, n_c: int, Q, R, x_range,
+                 u_range, tube: bool, compile: bool) -> None:
+        pr, N = problem, qp.N
+        n, m, nd = pr.n_x, pr.n_u, pr.n_d
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u_e", m)
+        preview, p = ca.SX.sym("preview", N, nd), ca.SX.sym("p", pr.n_p)
+        T, Ti = ca.SX.sym("T", n, n), ca.SX.sym("T_inv", n, n)
+        n_active, terminal = ca.SX.sym("n_active"), ca.SX.sym("terminal_step")
+        row_lb, row_ub = ca.SX.sym("row_lb", qp.n_rows), ca.SX.sym("row_ub", qp.n_rows)
+        d_e = preview[0, :].T
+        parts = dict(zip(_LIN_NAMES, lin(x, u, d_e, p), strict=True))
+        K, residual, coupling = lqr_gain_function(n, m, n_c, Q, R, x_range, u_range)(
+            parts["A"], parts["B"], T, Ti)
+        model = Linearization(**parts)
+        dd = (preview - ca.repmat(d_e.T, N, 1)).T
+        values = model_parameters(pr, model, K, dd, x, u)
+        params = [values[k] for k in qp.param_names]
+        zeros = ca.DM.zeros(qp.n_rows)
+        rows = qp.rows_function(*params, n_active, terminal, row_lb, row_ub, zeros, zeros)
+        tube_maps = list(qp.tube_function(*params)) if tube else []
+        lin_out = [parts[k] for k in ("A", "B", "E", "g")]
+        outputs = [*rows[:3], K, coupling, residual, *lin_out, *tube_maps, *rows[3:]]
+        names = ["a", "lba", "uba", "K", "coupling", "residual", "A", "B", "E", "g",
+                 *(["Ze", "Zu"] if tube else []), *(["H", "h_g"] if qp.variable_cost else [])]
+        inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub]
+        fn = ca.Function(f"rmpc_fused_{n_c}", inputs, outputs)
+        self._call = FlatCall(flat_function(fn, f"rmpc_fused_{n_c}_flat", compile, expand=True))
+        # views into the call's buffers, made once: a step writes and reads through them
+        self._inputs = [self._call.input[s].reshape(fn.size_in(i), order="F") for i, s in
+                        enumerate(flat_slices([fn.numel_in(i) for i in range(fn.n_in())]))]
+        self._outputs = dict(zip(names, (
+            self._call.output[s].reshape(fn.size_out(i), order="F") for i, s in
+            enumerate(flat_slices([fn.numel_out(i) for i in range(fn.n_out())]))),
+            strict=True))
+        self.n_var = qp.n_var
+
+    def __call__(self, x, u_e, preview, p, dec: Decomposition, n_active: int,
+                 terminal_step: int, row_lb, row_ub) -> FusedOutcome:
+        """Evaluate at a step; see :class:`FusedOutcome`."""
+        vx, vu, vprev, vp, vT, vTi, vn, vt, vlb, vub = self._inputs
+        vx[:, 0] = x
+        vu[:, 0] = u_e
+        vprev[...] = preview
+        vp[:, 0] = p
+        vT[...] = dec.T
+        vTi[...] = dec.T_inv
+        vn[...] = n_active
+        vt[...] = terminal_step
+        vlb[:, 0] = row_lb
+        vub[:, 0] = row_ub
+        self._call.trigger()
+        o = self._outputs
+        tube = (o["Ze"].copy(), o["Zu"].copy()) if "Ze" in o else (None, None)
+        cost = ((o["H"].reshape((self.n_var, self.n_var), order="F").copy(),
+                 o["h_g"][:, 0].copy()) if "H" in o else (None, None))
+        return FusedOutcome(o["A"].copy(), o["B"].copy(), o["E"].copy(), o["g"][:, 0].copy(),
+                            o["K"].copy(), float(o["coupling"][0, 0]),
+                            float(o["residual"][0, 0]), o["a"][:, 0].copy(),
+                            o["lba"][:, 0].copy(), o["uba"][:, 0].copy(), *tube, *cost)
