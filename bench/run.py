@@ -400,6 +400,15 @@ def qp_only(out: dict) -> None:
     out["qp_only_detail"] = res
 
 
+@section
+def nomad_overhead(out: dict) -> None:
+    """NOMAD's own milliseconds per evaluation (bench/nomad_overhead.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import nomad_overhead
+    out["nomad_ms_per_evaluation"] = {k: v["ms_per_evaluation"]
+                                      for k, v in nomad_overhead.main().items()}
+
+
 def peak_rss_mb(code: str) -> float:
     """Peak resident memory (MB) of a Python process and its children running ``code``.
 

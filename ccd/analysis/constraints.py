@@ -15,6 +15,7 @@ import numpy as np
 
 from ccd.analysis.rollouts import batch_map
 from ccd.control.scaling import signal_ranges
+from ccd.model.calls import MappedCall
 from ccd.model.cost import Costs
 from ccd.model.plant import (
     algebraic_function,
@@ -159,12 +160,12 @@ class ConstraintRows:
         n_runs, n = x.shape[0], pr.n_steps
         p = np.asarray(p, float).reshape(-1)
         path = terminal = None
-        if self._h is not None:
-            cols = n_runs * n
-            out = batch_map(self._h, cols)(
-                x[:, :-1].reshape(cols, pr.n_x).T, u.reshape(cols, pr.n_u).T,
-                D.reshape(cols, pr.n_d).T, np.repeat(p.reshape(-1, 1), cols, axis=1))
-            path = np.array(out).T.reshape(n_runs, n, -1)
+        if self._h is not None:  # step by step, all runs at once (one mapped function)
+            call = MappedCall(batch_map(self._h, n_runs))
+            P = np.broadcast_to(p.reshape(1, -1), (n_runs, pr.n_p))
+            path = np.empty((n_runs, n, self._h.numel_out(0)))
+            for k in range(n):
+                path[:, k] = call(x[:, k], u[:, k], D[:, k], P if k == 0 else None)[0]
         if self._psi is not None:
             out = self._psi.map(n_runs)(x[:, -1].T, u[:, -1].T, D[:, -1].T,
                                         np.repeat(p.reshape(-1, 1), n_runs, axis=1))

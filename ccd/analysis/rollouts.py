@@ -14,6 +14,7 @@ import os
 import numpy as np
 
 from ccd.errors import ProblemDefinitionError
+from ccd.model.calls import MappedCall
 from ccd.model.plant import Discretisation, one_step_map
 from ccd.model.problem import Problem
 from ccd.result import Result
@@ -84,9 +85,14 @@ def batch_map(F, n_draws: int):
     """Map the one-step map over n_draws columns (threads for large batches).
 
     Inside a task on a worker (``ccd.parallel.in_worker``) the map is serial: the workers
-    are the parallelism there.
+    are the parallelism there. An SX function is compiled to C first when compiling is on
+    by default (``ccd.compile``; cached on disk): the batched rollouts then cost about a
+    tenth (docs/performance.md).
     """
+    from ccd.compile import compiled, default_compile
     from ccd.parallel import in_worker
+    if F.is_a("SXFunction") and default_compile():
+        F = compiled(F)
     threads = 1 if in_worker() else os.cpu_count() or 1
     if threads > 1 and n_draws >= 64:  # small batches: threads cost more than they save
         return F.map(n_draws, "thread", threads)
@@ -152,7 +158,8 @@ def _rollout(problem, policy, p, x0, D, F, integrator, Fm, raw: bool):
     if Fm is None:
         integ = Discretisation(integrator) if isinstance(integrator, str) else integrator
         Fm = batch_map(F or one_step_map(problem, integ), n_draws)
-    P = np.repeat(np.asarray(p, float).reshape(-1, 1), n_draws, axis=1)
+    call = MappedCall(Fm)
+    P = np.broadcast_to(np.asarray(p, float).reshape(1, -1), (n_draws, problem.n_p))
     x = np.empty((n_draws, problem.n_steps + 1, problem.n_x))
     u = np.empty((n_draws, problem.n_steps, problem.n_u))
     u_raw = np.empty_like(u) if raw else None
@@ -162,7 +169,7 @@ def _rollout(problem, policy, p, x0, D, F, integrator, Fm, raw: bool):
         u[:, k] = policy.inputs(k, x[:, k], u_lb, u_ub)
         if raw:
             u_raw[:, k] = raw_inputs(policy, k, x[:, k])
-        x[:, k + 1] = np.array(Fm(x[:, k].T, u[:, k].T, D[:, k].T, P)).T
+        x[:, k + 1] = call(x[:, k], u[:, k], D[:, k], P if k == 0 else None)[0]
     return x, u, u_raw
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["flat_slices", "FlatCall", "Packed"]
+__all__ = ["MappedCall", "flat_slices", "flat_function", "FlatCall", "Packed"]
 
 
 def flat_slices(sizes) -> list[slice]:
@@ -126,3 +126,33 @@ class Packed:
         """Statistics of the last call (for an embedded solver: its success and status)."""
         return self._call.stats()
 
+
+
+class MappedCall:
+    """A function mapped over n columns, called on (n, rows) numpy arrays through buffers.
+
+    A CasADi matrix (rows, n) is stored column by column, which is numpy's (n, rows) in C
+    order: the arguments and results are bound as such arrays once, so a call copies the
+    inputs into them and converts nothing (a conversion of a 5 x 10^4 array costs about 4 ms,
+    the dual tank's RK4 step on it 20 ms). Inputs given as None keep what the buffer holds
+    (a parameter that does not change from call to call).
+    """
+
+    def __init__(self, fm: ca.Function) -> None:
+        self.fn = fm
+        self._buf, self._trigger = fm.buffer()
+        self.inputs = [np.zeros((fm.size2_in(i), fm.size1_in(i))) for i in range(fm.n_in())]
+        self.outputs = [np.zeros((fm.size2_out(i), fm.size1_out(i)))
+                        for i in range(fm.n_out())]
+        for i, a in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        """Evaluate on arrays (n, rows_i) (None: unchanged); views of the result buffers."""
+        for buf, a in zip(self.inputs, args, strict=True):
+            if a is not None:
+                np.copyto(buf, a)
+        self._trigger()
+        return self.outputs
