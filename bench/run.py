@@ -119,8 +119,9 @@ def rmpc(out: dict) -> None:
     p = FEASIBLE[:4]
     steps = [(k, run.x[k], run.u[k - 1] if k else FEASIBLE[-2:], ev._previews[k])
              for k in range(0, 100, 5)]
-    for label, solver, comp in (("qp", "qpoases", True), ("qp_vm", "qpoases", False),
-                                ("nlp", "ipopt", False)):
+    default = RMPCOptions().solver  # DAQP; qpOASES beside it
+    for label, solver, comp in (("qp", default, True), ("qp_qpoases", "qpoases", True),
+                                ("qp_vm", default, False), ("nlp", "ipopt", False)):
         mpc = RobustMPC(problem, RMPCOptions(solver=solver, compile=comp))
         state = mpc.initial_state(None, None, p)
 

@@ -88,7 +88,7 @@ def main() -> dict:
                                   "bench_rows", args),
     }
     zeros = np.zeros(mpc.qp.n_rows)
-    tighten_in = [*args, 10, -1, mpc.rows.lb, mpc.rows.ub, zeros, zeros]
+    tighten_in = [*args, 10, -1, mpc.rows.lb, mpc.rows.ub, zeros, zeros, mpc.w_c, mpc.w_r]
     rows_and_tightening = _part(mpc.qp.rows_function, "bench_rows_tight", tighten_in)
     us = {name: per_call_us(call.trigger) for name, call in parts.items()}
     us["tightening"] = max(per_call_us(rows_and_tightening.trigger) - us["row_construction"],

@@ -24,7 +24,7 @@ import scipy.linalg
 from ccd.errors import NotStabilizableError, ProblemDefinitionError
 
 __all__ = ["Decomposition", "controllable_decomposition", "dlqr", "solve_dare",
-           "check_stabilizable", "lqr_gain_function"]
+           "check_stabilizable", "lqr_gain_function", "lqr_gain_parametric", "gain_weights"]
 
 
 @dataclass(frozen=True)
@@ -234,23 +234,48 @@ def lqr_gain_function(n: int, m: int, n_c: int, Q: np.ndarray, R: np.ndarray,
     - ``residual``: the DARE residual relative to 1 + ||P|| (max norms). A caller falls back to
       the staircase and :func:`dlqr` when it is not small (a direction that has become
       uncontrollable and unstable, which the coupling test cannot see).
+
+    :func:`lqr_gain_parametric` is the same with Q, R and the scales as inputs (one compiled
+    function serves every weighting).
+    """
+    import casadi as ca
+    fn = lqr_gain_parametric(n, m, n_c, iterations)
+    A, B = ca.SX.sym("A", n, n), ca.SX.sym("B", n, m)
+    T, Ti = ca.SX.sym("T", n, n), ca.SX.sym("T_inv", n, n)
+    out = fn(A, B, T, Ti, *(ca.DM(v) for v in gain_weights(Q, R, x_scale, u_scale)))
+    return ca.Function(f"lqr_gain_{n}_{m}_{n_c}", [A, B, T, Ti], list(out))
+
+
+def gain_weights(Q, R, x_scale, u_scale) -> tuple[np.ndarray, ...]:
+    """Return the weight inputs of :func:`lqr_gain_parametric`: (Q, R, R^-1, x_scale, u_scale)."""
+    R = np.asarray(R, float)
+    return (np.asarray(Q, float), R, np.linalg.inv(R), np.asarray(x_scale, float),
+            np.asarray(u_scale, float))
+
+
+def lqr_gain_parametric(n: int, m: int, n_c: int, iterations: int = 20):
+    """Build ``(A, B, T, T_inv, Q, R, R_inv, x_scale, u_scale) -> (K, residual, coupling)``.
+
+    :func:`lqr_gain_function` with the weights (Q (n, n), R (m, m) positive definite and its
+    inverse) and the staircase's scales (x_scale (n,), u_scale (m,)) as inputs
+    (:func:`gain_weights` makes them).
     """
     import casadi as ca
     A, B = ca.SX.sym("A", n, n), ca.SX.sym("B", n, m)
     T, Ti = ca.SX.sym("T", n, n), ca.SX.sym("T_inv", n, n)
-    sx, su = np.asarray(x_scale, float), np.asarray(u_scale, float)
+    Q, R, R_inv = ca.SX.sym("Q", n, n), ca.SX.sym("R", m, m), ca.SX.sym("R_inv", m, m)
+    sx, su = ca.SX.sym("x_scale", n), ca.SX.sym("u_scale", m)
     At = ca.mtimes([Ti, A, T])
-    Bt = ca.mtimes([Ti, B, ca.DM(np.diag(su))])  # T = S_x Z: At is already the scaled block
-    scale = (ca.norm_fro(ca.mtimes([ca.DM(np.diag(1 / sx)), A, ca.DM(np.diag(sx))]))
-             + ca.norm_fro(ca.mtimes([ca.DM(np.diag(1 / sx)), B, ca.DM(np.diag(su))])))
+    Bt = ca.mtimes([Ti, B, ca.diag(su)])  # T = S_x Z: At is already the scaled block
+    scale = (ca.norm_fro(ca.mtimes([ca.diag(1 / sx), A, ca.diag(sx)]))
+             + ca.norm_fro(ca.mtimes([ca.diag(1 / sx), B, ca.diag(su)])))
     coupling = ca.fmax(ca.norm_fro(At[n_c:, :n_c]), ca.norm_fro(Bt[n_c:, :])) / ca.fmax(
         scale, np.finfo(float).tiny)
     Tc, Tic = T[:, :n_c], Ti[:n_c, :]
     A_cc, B_c = At[:n_c, :n_c], ca.mtimes(Tic, B)
-    Qc = ca.mtimes([Tc.T, ca.DM(Q), Tc])
+    Qc = ca.mtimes([Tc.T, Q, Tc])
     Qc = 0.5 * (Qc + Qc.T)
-    R = ca.DM(R)
-    Ak, G, H = A_cc, ca.mtimes([B_c, ca.DM(np.linalg.inv(np.asarray(R))), B_c.T]), Qc
+    Ak, G, H = A_cc, ca.mtimes([B_c, R_inv, B_c.T]), Qc
     eye = ca.DM.eye(n_c)
     for _ in range(iterations):
         W = eye + ca.mtimes(G, H)
@@ -263,5 +288,5 @@ def lqr_gain_function(n: int, m: int, n_c: int, Q: np.ndarray, R: np.ndarray,
     Kc = ca.solve(R + ca.mtimes([B_c.T, P, B_c]), ca.mtimes([B_c.T, P, A_cc]))
     res = ca.mtimes([A_cc.T, P, A_cc]) - ca.mtimes([A_cc.T, P, B_c, Kc]) + Qc - P
     rel = ca.mmax(ca.fabs(res)) / (1 + ca.mmax(ca.fabs(P)))
-    return ca.Function(f"lqr_gain_{n}_{m}_{n_c}", [A, B, T, Ti],
+    return ca.Function(f"lqr_gain_p_{n}_{m}_{n_c}", [A, B, T, Ti, Q, R, R_inv, sx, su],
                        [-ca.mtimes(Kc, Tic), rel, coupling])

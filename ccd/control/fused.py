@@ -24,7 +24,7 @@ import numpy as np
 
 from ccd.control.qp import RobustQP
 from ccd.control.rows import model_parameters
-from ccd.linalg import Decomposition, lqr_gain_function
+from ccd.linalg import Decomposition, gain_weights, lqr_gain_parametric
 from ccd.model.calls import FlatCall, flat_function, flat_slices
 from ccd.model.plant import Linearization
 
@@ -89,20 +89,28 @@ class FusedStep:
         row_lb, row_ub = ca.SX.sym("row_lb", qp.n_rows), ca.SX.sym("row_ub", qp.n_rows)
         d_e = preview[0, :].T
         parts = dict(zip(_LIN_NAMES, lin(x, u, d_e, p), strict=True))
-        K, residual, coupling = lqr_gain_function(n, m, n_c, Q, R, x_range, u_range)(
-            parts["A"], parts["B"], T, Ti)
+        # the weights, the scales and W are inputs: one compiled function serves them all
+        weights = [ca.SX.sym(name, *np.shape(np.atleast_1d(v)))
+                   for name, v in zip(("Q", "R", "R_inv", "x_scale", "u_scale"),
+                                      gain_weights(Q, R, x_range, u_range), strict=True)]
+        w_c, w_r = ca.SX.sym("w_c", nd), ca.SX.sym("w_r", nd)
+        K, residual, coupling = lqr_gain_parametric(n, m, n_c)(parts["A"], parts["B"], T, Ti,
+                                                              *weights)
         model = Linearization(**parts)
         dd = (preview - ca.repmat(d_e.T, N, 1)).T
         values = model_parameters(pr, model, K, dd, x, u)
         params = [values[k] for k in qp.param_names]
         zeros = ca.DM.zeros(qp.n_rows)
-        rows = qp.rows_function(*params, n_active, terminal, row_lb, row_ub, zeros, zeros)
+        rows = qp.rows_function(*params, n_active, terminal, row_lb, row_ub, zeros, zeros,
+                                w_c, w_r)
         tube_maps = list(qp.tube_function(*params)) if tube else []
         lin_out = [parts[k] for k in ("A", "B", "E", "g")]
         outputs = [*rows[:3], K, coupling, residual, *lin_out, *tube_maps, *rows[3:]]
         names = ["a", "lba", "uba", "K", "coupling", "residual", "A", "B", "E", "g",
                  *(["Ze", "Zu"] if tube else []), *(["H", "h_g"] if qp.variable_cost else [])]
-        inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub]
+        inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub, *weights, w_c,
+                  w_r]
+        self._constants = [*gain_weights(Q, R, x_range, u_range), qp.w_c, qp.w_r]
         fn = ca.Function(f"rmpc_fused_{n_c}", inputs, outputs)
         self._call = FlatCall(flat_function(fn, f"rmpc_fused_{n_c}_flat", compile, expand=True))
         # views into the call's buffers, made once: a step writes and reads through them
@@ -113,11 +121,15 @@ class FusedStep:
             enumerate(flat_slices([fn.numel_out(i) for i in range(fn.n_out())]))),
             strict=True))
         self.n_var = qp.n_var
+        # the weights, scales and W of this controller: written once (this call's buffer is
+        # its own and they never change)
+        for view, value in zip(self._inputs[10:], self._constants, strict=True):
+            view[...] = np.reshape(value, view.shape, order="F")
 
     def __call__(self, x, u_e, preview, p, dec: Decomposition, n_active: int,
                  terminal_step: int, row_lb, row_ub) -> FusedOutcome:
         """Evaluate at a step; see :class:`FusedOutcome`."""
-        vx, vu, vprev, vp, vT, vTi, vn, vt, vlb, vub = self._inputs
+        vx, vu, vprev, vp, vT, vTi, vn, vt, vlb, vub = self._inputs[:10]
         vx[:, 0] = x
         vu[:, 0] = u_e
         vprev[...] = preview

@@ -13,7 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccd.linalg import Decomposition, controllable_decomposition, dlqr, lqr_gain_function
+from ccd.linalg import (
+    Decomposition,
+    controllable_decomposition,
+    dlqr,
+    gain_weights,
+    lqr_gain_parametric,
+)
 from ccd.model.plant import Packed
 
 __all__ = ["LQRGain", "RANK_TOL", "RICCATI_TOL"]
@@ -41,6 +47,9 @@ class LQRGain:
         self.n_x, self.n_u = n_x, n_u
         self.Q, self.R, self.x_range, self.u_range = Q, R, x_range, u_range
         self.compile = compile
+        # the weights and scales are inputs of the gain function (one compiled function
+        # serves every weighting)
+        self._weights = gain_weights(Q, R, x_range, u_range)
         # built on first use per controllable dimension and never changed after: a memo of
         # pure functions, not state (a result never depends on which were built before)
         self._fns: dict[int, Packed] = {}
@@ -48,8 +57,7 @@ class LQRGain:
     def _fn(self, n_c: int) -> Packed:
         fn = self._fns.get(n_c)
         if fn is None:
-            fn = Packed(lqr_gain_function(self.n_x, self.n_u, n_c, self.Q, self.R, self.x_range,
-                                          self.u_range).expand(), compile=self.compile)
+            fn = Packed(lqr_gain_parametric(self.n_x, self.n_u, n_c), compile=self.compile)
             self._fns[n_c] = fn
         return fn
 
@@ -59,7 +67,7 @@ class LQRGain:
 
         The previous decomposition is reused while it still decomposes (A, B) (its coupling
         blocks below the staircase's rank threshold); the Riccati equation is solved by the
-        doubling algorithm in one compiled call (``ccd.linalg.lqr_gain_function``). When it
+        doubling algorithm in one compiled call (``ccd.linalg.lqr_gain_parametric``). When it
         no longer holds or the doubling residual is not small, the staircase runs again, and
         SLICOT's SB02OD (``ccd.linalg.dlqr``) is the last resort.
 
@@ -79,7 +87,8 @@ class LQRGain:
             mission tube account for what it does.)
         """
         if last is not None and last.n_controllable:
-            K, res, coupling = self._fn(last.n_controllable)(lin.A, lin.B, last.T, last.T_inv)
+            K, res, coupling = self._fn(last.n_controllable)(lin.A, lin.B, last.T, last.T_inv,
+                                                              *self._weights)
             if coupling[0, 0] <= RANK_TOL and res[0, 0] <= RICCATI_TOL:
                 return K, last.n_controllable, last
         dec = controllable_decomposition(lin.A, lin.B, self.x_range, self.u_range,
@@ -87,7 +96,7 @@ class LQRGain:
         nc = dec.n_controllable
         if nc == 0:  # nothing to feed back: no gain (the robust rows judge the open loop)
             return np.zeros((self.n_u, self.n_x)), 0, dec
-        K, res, _ = self._fn(nc)(lin.A, lin.B, dec.T, dec.T_inv)
+        K, res, _ = self._fn(nc)(lin.A, lin.B, dec.T, dec.T_inv, *self._weights)
         if res[0, 0] <= RICCATI_TOL:
             return K, nc, dec
         A_cc, _, _, B_c = dec.blocks(lin.A, lin.B)

@@ -82,16 +82,19 @@ class RobustQP:
         # the same compiled function
         row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
         t_margin, t_shift = ca.MX.sym("tube_margin", n_rows), ca.MX.sym("tube_shift", n_rows)
+        # W's centre and half-width are inputs too (one compiled function for every W)
+        w_c_s, w_r_s = ca.MX.sym("w_c", problem.n_d), ca.MX.sym("w_r", problem.n_d)
         s = ca.DM(rows.scale)
-        margin = ca.mtimes(ca.fabs(Zw), ca.DM(np.tile(w_r, horizon))) + t_margin
-        shift = z0 + ca.mtimes(Zw, ca.DM(np.tile(w_c, horizon))) + t_shift
+        margin = ca.mtimes(ca.fabs(Zw), ca.repmat(w_r_s, horizon, 1)) + t_margin
+        shift = z0 + ca.mtimes(Zw, ca.repmat(w_c_s, horizon, 1)) + t_shift
         last = ca.DM(np.where(rows.kind == 0, 0, -1)) + n_active
         is_end = ca.DM((rows.kind == 4).astype(float))
         inactive = ca.if_else(is_end, ca.DM(rows.step) != terminal_step, ca.DM(rows.step) > last)
         lba = ca.if_else(inactive, -np.inf, (row_lb - shift + margin) / s)
         uba = ca.if_else(inactive, np.inf, (row_ub - shift - margin) / s)
         A = ca.mtimes(ca.diag(1 / s), Zc)
-        inputs = [*params, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift]
+        inputs = [*params, n_active, terminal_step, row_lb, row_ub, t_margin, t_shift, w_c_s,
+                  w_r_s]
         # outputs [A (column-major), lba, uba] (+ [H, g] with an output cost); an empty band
         # (lba > uba) is reported through the gap lba - uba, and the QP gets max(uba, lba)
         outputs = [ca.vec(ca.densify(A)), lba, uba]
@@ -147,10 +150,10 @@ class RobustQP:
         values = (*args, n_active, terminal_step)
         for a, sl in zip(values, self._in, strict=False):
             z[sl] = np.ravel(a, order="F")
-        # the bounds and tube terms: written only when they differ from what the buffer holds
-        # (the same arrays at every step of a mission; zeros without a mission tube)
-        for a, sl in zip((row_lb, row_ub, t_margin, t_shift), self._in[len(values):],
-                         strict=True):
+        # the bounds, tube terms and W: written only when they differ from what the buffer
+        # holds (the same arrays at every step of a mission; zeros without a mission tube)
+        for a, sl in zip((row_lb, row_ub, t_margin, t_shift, self.w_c, self.w_r),
+                         self._in[len(values):], strict=True):
             if not np.array_equal(z[sl], a):
                 z[sl] = a
         self._fn.trigger()
