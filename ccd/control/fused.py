@@ -35,7 +35,11 @@ _LIN_NAMES = ("g", "A", "B", "E", "h", "Hx", "Hu", "Hd", "t", "Tx", "Tu", "Td")
 
 @dataclass(frozen=True)
 class FusedOutcome:
-    """What one fused call produced (copies, safe to keep).
+    """What one fused call produced.
+
+    The model and the gain are copies; the rows (``a``, ``lba``, ``uba``) and their
+    sensitivities (``Ze``, ``Zu``) are views of the call's buffer, valid until its next call
+    (the step that made them uses them and keeps none).
 
     ``A``, ``B``, ``E``, ``g``: the linear model (``ccd.model.plant.Linearization``'s); ``a``
     the scaled row matrix (flat, column-major), ``lba``, ``uba`` the tightened bounds
@@ -142,10 +146,10 @@ class FusedStep:
         vub[:, 0] = row_ub
         self._call.trigger()
         o = self._outputs
-        tube = (o["Ze"].copy(), o["Zu"].copy()) if "Ze" in o else (None, None)
+        tube = (o["Ze"], o["Zu"]) if "Ze" in o else (None, None)
         cost = ((o["H"].reshape((self.n_var, self.n_var), order="F").copy(),
                  o["h_g"][:, 0].copy()) if "H" in o else (None, None))
         return FusedOutcome(o["A"].copy(), o["B"].copy(), o["E"].copy(), o["g"][:, 0].copy(),
                             o["K"].copy(), float(o["coupling"][0, 0]),
-                            float(o["residual"][0, 0]), o["a"][:, 0].copy(),
-                            o["lba"][:, 0].copy(), o["uba"][:, 0].copy(), *tube, *cost)
+                            float(o["residual"][0, 0]), o["a"][:, 0], o["lba"][:, 0],
+                            o["uba"][:, 0], *tube, *cost)

@@ -33,24 +33,29 @@ def empty_tube(n_x: int, n_u: int) -> Tube:
 
 def tube_terms(Ze: np.ndarray, Zu: np.ndarray, tube: Tube) -> tuple[np.ndarray, np.ndarray]:
     """Each row's margin ||Ze G + Zu G_u||_1 and its shift Ze c + Zu c_u."""
-    margin = np.sum(np.abs(Ze @ tube.G + Zu @ tube.G_u), axis=1)
-    return margin, Ze @ tube.center + Zu @ tube.center_u
+    M = Ze @ tube.G
+    M += Zu @ tube.G_u           # in place: the same sums as Ze G + Zu G_u
+    np.abs(M, out=M)
+    return M.sum(axis=1), Ze @ tube.center + Zu @ tube.center_u
 
 
 def propagate(tube: Tube, Phi: np.ndarray, K: np.ndarray, E: np.ndarray, w_c: np.ndarray,
               w_r: np.ndarray, extra: np.ndarray | None = None) -> Tube:
     """One step of the tube: e_{k+1} = Phi e_k + E w_k (+ a box ``extra`` per state)."""
     n_x, n_u, n_d = Phi.shape[0], K.shape[0], E.shape[1]
-    new = [Phi @ tube.G, E * w_r[None, :]]
-    new_u = [K @ tube.G, np.zeros((n_u, n_d))]
+    n_g = tube.G.shape[1]
+    n_new = n_d + (n_x if extra is not None else 0)
+    G = np.empty((n_x, n_g + n_new))
+    G_u = np.zeros((n_u, n_g + n_new))
+    np.matmul(Phi, tube.G, out=G[:, :n_g])
+    np.matmul(K, tube.G, out=G_u[:, :n_g])
+    G[:, n_g:n_g + n_d] = E * w_r[None, :]
     if extra is not None:
-        new.append(np.diag(extra))
-        new_u.append(np.zeros((n_u, n_x)))
-    G = np.hstack(new)
-    G_u = np.hstack(new_u)
-    keep = np.any(G != 0, axis=0) | np.any(G_u != 0, axis=0)
-    return Tube(G=G[:, keep], G_u=G_u[:, keep], center=Phi @ tube.center + E @ w_c,
-                center_u=K @ tube.center)
+        G[:, n_g + n_d:] = np.diag(extra)
+    keep = (G != 0).any(axis=0) | (G_u != 0).any(axis=0)
+    if not keep.all():
+        G, G_u = G[:, keep], G_u[:, keep]
+    return Tube(G=G, G_u=G_u, center=Phi @ tube.center + E @ w_c, center_u=K @ tube.center)
 
 
 def hessians_function(problem, F: ca.Function) -> ca.Function:
