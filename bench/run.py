@@ -137,8 +137,14 @@ def rmpc(out: dict) -> None:
     both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     mission = Evaluator(problem, RCCDOptions.of(tube="mission"))
     assert ev.evaluate(both).feasible and mission.evaluate(both).feasible  # noqa: S101
-    out["inner_eval_horizon_s"] = median_time(lambda: ev.evaluate(both), 7)
-    out["inner_eval_mission_s"] = median_time(lambda: mission.evaluate(both), 7)
+    times = {"horizon": [], "mission": []}
+    for _ in range(9):  # alternating, so that the machine's moods fall on both alike
+        for key, e in (("horizon", ev), ("mission", mission)):
+            t0 = time.perf_counter()
+            e.evaluate(both)
+            times[key].append(time.perf_counter() - t0)
+    out["inner_eval_horizon_s"] = statistics.median(times["horizon"])
+    out["inner_eval_mission_s"] = statistics.median(times["mission"])
     out["inner_eval_mission_over_horizon"] = (out["inner_eval_mission_s"]
                                               / out["inner_eval_horizon_s"])
 
