@@ -17,7 +17,7 @@ which are affine in them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -33,8 +33,7 @@ __all__ = ["FusedStep", "FusedOutcome"]
 _LIN_NAMES = ("g", "A", "B", "E", "h", "Hx", "Hu", "Hd", "t", "Tx", "Tu", "Td")
 
 
-@dataclass(frozen=True)
-class FusedOutcome:
+class FusedOutcome(NamedTuple):
     """What one fused call produced.
 
     The model and the gain are copies; the rows (``a``, ``lba``, ``uba``) and their

@@ -233,12 +233,15 @@ class RobustMPC:
             return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
-        status = ""
+        status, accepted = "", False
         if self._nlp is None:
             C = state.qp.solve(A, lba, uba, H, g)
             az = A @ C
             viol = float(np.max(np.maximum(lba - az, az - uba)))  # NaN when C is
-            if not (viol <= opt.check_tol and self._dual_qp):
+            # a dual active-set solution inside every row is optimal (and finite: a NaN or an
+            # infinite C makes viol NaN)
+            accepted = viol <= opt.check_tol and self._dual_qp
+            if not accepted:
                 stats = state.qp.stats()
                 status = str(stats.get("return_status", ""))
                 if not stats.get("success", False):  # diagnose on the slow path
@@ -254,9 +257,9 @@ class RobustMPC:
                 z = Zc @ C / self.rows.scale
                 viol_rows = np.maximum(lo - z, z - hi)
                 viol = float(np.max(viol_rows))
-        if C is None or not np.all(np.isfinite(C)):
+        if not accepted and (C is None or not np.all(np.isfinite(C))):
             return fail(f"{opt.solver}: {status}", K, n_controllable=n_c)
-        if viol > opt.check_tol:
+        if not accepted and viol > opt.check_tol:
             worst = int(np.argmax(viol_rows))
             return fail(f"robust problem infeasible: the {opt.solver} solution violates "
                         f"{self.rows.labels[worst]} by {viol:.3g} range units", K,
