@@ -125,7 +125,7 @@ class RobustMPC:
         # built on first use per controllable dimension and never changed after: a memo of
         # pure functions, not state (as LQRGain's)
         self._fused: dict[int, FusedStep] = {}
-        self._H_half = self.qp.H / 2
+        self._h_half = np.diag(self.qp.H) / 2
         self._dual_qp = opt.solver in DUAL_ACTIVE_SET
         self._no_tube = np.zeros(self.rows.size)
         self._no_tube.setflags(write=False)
@@ -280,8 +280,8 @@ class RobustMPC:
     # ------------------------------------------------------------------ helpers
     def _cost(self, C, H=None, g=None) -> float:
         """Return the QP's objective at C (without the output cost's constant)."""
-        if H is None:
-            return float(C @ self._H_half @ C)
+        if H is None:  # H is diagonal: C' H C / 2 = sum(h_i c_i^2) / 2
+            return float(self._h_half @ (C * C))
         return float(C @ (H / 2) @ C + g @ C)
 
     def _fused_step(self, x, u_e, preview, p, state: RMPCState, n_active: int,

@@ -152,7 +152,7 @@ class Evaluator:
             out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
             if not out.feasible:
                 return stop(k, (n - k) / n, out.reason)
-            x_next = self.F_step(x, out.u, self.D[k], p)[0].ravel()
+            x_next = self.F_step.flat(x, out.u, self.D[k], p)
             over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
             excess = np.max(over / self.x_range)
             if not excess <= 1e-9:  # also a NaN or infinite x_next

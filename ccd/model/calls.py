@@ -122,6 +122,16 @@ class Packed:
         return [flat[sl].reshape(shape, order="F") for sl, shape in
                 zip(self._out_slices, self.out_shapes, strict=True)]
 
+    def flat(self, *args) -> np.ndarray:
+        """Evaluate with 1-D (or scalar) arguments; all outputs as one flat copy.
+
+        The hot path of a one-step map: no reshapes (the outputs concatenated column-major).
+        """
+        z = self._call.input
+        for a, sl in zip(args, self._in_slices, strict=True):
+            z[sl] = a
+        return self._call.run()
+
     def stats(self) -> dict:
         """Statistics of the last call (for an embedded solver: its success and status)."""
         return self._call.stats()
