@@ -416,6 +416,14 @@ def nomad_overhead(out: dict) -> None:
                                       for k, v in nomad_overhead.main().items()}
 
 
+@section
+def instructions(out: dict) -> None:
+    """Instructions per evaluation, counted by valgrind (bench/count_instructions.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import count_instructions
+    out.update(count_instructions.main())
+
+
 def peak_rss_mb(code: str) -> float:
     """Peak resident memory (MB) of a Python process and its children running ``code``.
 
