@@ -128,3 +128,24 @@ def test_packed_buffers_give_the_plain_call(maps, point):
     flat = FlatCall(packed.fn)
     z = np.concatenate([x, u, d, p])
     assert np.array_equal(flat(z), np.concatenate([v.ravel(order="F") for v in plain]))
+
+
+@given(dual_tank_points(PROBLEM))
+def test_flat_and_mapped_calls_give_the_plain_call(maps, point):
+    """Packed.flat (the evaluation's plant step) and MappedCall (the certificates' batched
+    step, through bound buffers; None keeps an input) against plain CasADi calls."""
+    from ccd.model.calls import MappedCall, Packed
+    x, u, d, p = point
+    F = maps["F"]
+    want = np.array(F(x, u, d, p)).ravel()
+    step = Packed(F)
+    step.flat(x + 1.0, u, d, p)  # stale inputs must not leak into the next call
+    assert np.array_equal(step.flat(x, u, d, p), want)
+    n = 3
+    X = np.stack([x, x * 1.01, x * 0.99])
+    U, D, P = np.tile(u, (n, 1)), np.tile(d, (n, 1)), np.tile(p, (n, 1))
+    call = MappedCall(F.map(n))
+    call(X + 1.0, U, D, P)
+    got = call(X, U, D, None)[0].copy()  # P kept from the call before
+    plain = np.array(F.map(n)(X.T, U.T, D.T, P.T)).T
+    assert np.array_equal(got, plain)
