@@ -6,8 +6,8 @@ The QPs are those of one dual-tank evaluation (100 steps, 20 variables, 100 rows
 as the robust MPC built them. Each solver solves the mission's QPs in order through CasADi's
 conic interface with zero-copy buffers (the way ``ccd.control.qp`` calls them), so a solver
 with a hot or warm start gets the previous step's problem as its start, as in a mission. Every
-solution is compared with qpOASES's: the QP is strictly convex, so an exact solver must agree
-to round-off.
+solution is compared with the one the robust MPC recorded (its default solver, DAQP): the QP
+is strictly convex, so an exact solver must agree to round-off.
 """
 
 from __future__ import annotations
@@ -33,10 +33,12 @@ FEASIBLE = np.array([5.0, 5.0, 26.967, 5.0, 0.37, 0.1, 49.514, 42.409, 32.782, 0
 # robust MPC's check tolerance, 1e-8), proxqp (a proximal interior-point method) at 1e-12;
 # HiGHS's QP solver and CasADi's qrqp are left out: on these QPs they failed on some steps or
 # returned solutions 0.08 away from the others' (measured with their default options).
-SOLVERS = {
-    "qpoases": ("qpoases", QP_PLUGINS["qpoases"](20, 100, 1e-8)),
-    "daqp": ("daqp", QP_PLUGINS["daqp"](20, 100, 1e-8)),
-    "proxqp": ("proxqp", {"proxqp": {"eps_abs": 1e-12, "eps_rel": 0.0, "max_iter": 10000}}),
+CHECK_TOL = 1e-8  # the robust MPC's default solution check (RMPCOptions.check_tol)
+SOLVERS = {  # name -> (plugin, options(n_var, n_rows))
+    "qpoases": ("qpoases", lambda nv, nr: QP_PLUGINS["qpoases"](nv, nr, CHECK_TOL)),
+    "daqp": ("daqp", lambda nv, nr: QP_PLUGINS["daqp"](nv, nr, CHECK_TOL)),
+    "proxqp": ("proxqp", lambda nv, nr: {"proxqp": {"eps_abs": 1e-12, "eps_rel": 0.0,
+                                                    "max_iter": 10000}}),
 }
 
 
@@ -97,8 +99,9 @@ class Buffered:
 
 def time_solver(name: str, qps: list[dict], rounds: int = 5) -> dict:
     """Median microseconds per QP over the mission (loading excluded) and the worst error."""
-    plugin, options = SOLVERS[name]
+    plugin, make_options = SOLVERS[name]
     n_var, n_rows = qps[0]["x"].size, qps[0]["lba"].size
+    options = make_options(n_var, n_rows)
     per_round, err, failed = [], 0.0, 0
     for _ in range(rounds):
         solver = Buffered(plugin, options, n_var, n_rows)  # a fresh instance per mission
@@ -112,7 +115,7 @@ def time_solver(name: str, qps: list[dict], rounds: int = 5) -> dict:
                 failed += 1
             err = max(err, float(np.max(np.abs(solver.x - qp["x"]))))
         per_round.append(total / len(qps) * 1e6)
-    return {"us": statistics.median(per_round), "max_abs_diff_vs_qpoases": err,
+    return {"us": statistics.median(per_round), "max_abs_diff_vs_recorded": err,
             "failed_solves": failed // rounds}
 
 

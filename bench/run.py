@@ -30,6 +30,15 @@ def section(fn):
     return fn
 
 
+def sibling(name: str):
+    """Import a script of bench/ (each also runs alone) as a module."""
+    import importlib
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    return importlib.import_module(name)
+
+
 def median_time(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -54,8 +63,7 @@ def olccd(out: dict) -> None:
 def olccd_naive(out: dict) -> None:
     """OL CCD against a plain one-Opti script of the same problem (bench/naive_olccd.py),
     alternating in one run (medians of 5 each)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import naive_olccd
+    naive_olccd = sibling("naive_olccd")
     problem = ccd.problems.get("dual_tank")
     times = {"ccd": [], "naive": [], "naive_loop": []}
     for _ in range(5):
@@ -391,17 +399,14 @@ def dask(out: dict) -> None:
 @section
 def step_breakdown(out: dict) -> None:
     """The rMPC step in parts (bench/step_breakdown.py), median microseconds."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import step_breakdown as sb
-    res = sb.main()
+    res = sibling("step_breakdown").main()
     out["rmpc_step_breakdown_us"] = res["us"]
 
 
 @section
 def qp_only(out: dict) -> None:
     """A mission's QPs alone in DAQP, qpOASES and proxqp (bench/qp_solvers.py)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import qp_solvers
+    qp_solvers = sibling("qp_solvers")
     res = qp_solvers.main()
     out["qp_only_us"] = {k: v["us"] for k, v in res.items() if isinstance(v, dict) and "us" in v}
     out["qp_only_detail"] = res
@@ -410,8 +415,7 @@ def qp_only(out: dict) -> None:
 @section
 def nomad_overhead(out: dict) -> None:
     """NOMAD's own milliseconds per evaluation (bench/nomad_overhead.py)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import nomad_overhead
+    nomad_overhead = sibling("nomad_overhead")
     out["nomad_ms_per_evaluation"] = {k: v["ms_per_evaluation"]
                                       for k, v in nomad_overhead.main().items()}
 
@@ -419,9 +423,34 @@ def nomad_overhead(out: dict) -> None:
 @section
 def instructions(out: dict) -> None:
     """Instructions per evaluation, counted by valgrind (bench/count_instructions.py)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import count_instructions
+    count_instructions = sibling("count_instructions")
     out.update(count_instructions.main())
+
+
+@section
+def nomad_variants(out: dict) -> None:
+    """The reproduction's chain (rCCD as in the paper, then certified rCCD from it) with
+    NOMAD's defaults and with its cheaper queue order and directions (docs/performance.md)."""
+    from ccd.paper.reproduce import CERTIFIED
+    problem = ccd.problems.get("dual_tank")
+    ol = ccd.solve(problem, method="olccd")
+    variants = {"default": (), "queue_sort_dir_last_success": (
+        "EVAL_QUEUE_SORT DIR_LAST_SUCCESS",), "both": (
+        "EVAL_QUEUE_SORT DIR_LAST_SUCCESS", "DIRECTION_TYPE ORTHO 2N")}
+    for name, extra in variants.items():
+        t0 = time.perf_counter()
+        paper = ccd.solve(problem, method="rccd", start=ol, tube="horizon", nomad=extra,
+                          progress=False)
+        t1 = time.perf_counter()
+        cert = ccd.solve(problem, method="rccd", start=paper, nomad=extra, progress=False,
+                         **CERTIFIED)
+        t2 = time.perf_counter()
+        out[f"nomad_variant_{name}"] = {
+            "rccd_s": t1 - t0, "rccd_kg": paper.objective,
+            "rccd_evaluations": paper.stats["evaluations"],
+            "certified_s": t2 - t1, "certified_kg": cert.objective,
+            "certified_draws_violating": ccd.robustness(cert, n=1000, seed=0).summary()[
+                "violating"]}
 
 
 def peak_rss_mb(code: str) -> float:

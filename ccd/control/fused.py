@@ -24,7 +24,7 @@ import numpy as np
 
 from ccd.control.qp import RobustQP
 from ccd.control.rows import model_parameters
-from ccd.linalg import Decomposition, gain_weights, lqr_gain_parametric
+from ccd.linalg import Decomposition, lqr_gain_parametric
 from ccd.model.calls import FlatCall, flat_function, flat_slices
 from ccd.model.plant import Linearization
 
@@ -74,15 +74,15 @@ class FusedStep:
         The rows and their tightening (its ``rows_function``, ``tube_function``).
     n_c : int
         Controllable dimension of the decompositions this call serves.
-    Q, R, x_range, u_range : ndarray
-        The LQR weights and the staircase's scales (as ``ccd.control.gain.LQRGain``).
+    weights : tuple of ndarray
+        The gain's weight inputs (Q, R, R^-1, x_scale, u_scale): ``LQRGain.weights``.
     tube : bool
         Also return the rows' sensitivities Z_e, Z_u (the mission tube).
     compile : bool
     """
 
-    def __init__(self, problem, lin: ca.Function, qp: RobustQP, n_c: int, Q, R, x_range,
-                 u_range, tube: bool, compile: bool) -> None:
+    def __init__(self, problem, lin: ca.Function, qp: RobustQP, n_c: int, weights: tuple,
+                 tube: bool, compile: bool) -> None:
         pr, N = problem, qp.N
         n, m, nd = pr.n_x, pr.n_u, pr.n_d
         x, u = ca.SX.sym("x", n), ca.SX.sym("u_e", m)
@@ -93,12 +93,12 @@ class FusedStep:
         d_e = preview[0, :].T
         parts = dict(zip(_LIN_NAMES, lin(x, u, d_e, p), strict=True))
         # the weights, the scales and W are inputs: one compiled function serves them all
-        weights = [ca.SX.sym(name, *np.shape(np.atleast_1d(v)))
-                   for name, v in zip(("Q", "R", "R_inv", "x_scale", "u_scale"),
-                                      gain_weights(Q, R, x_range, u_range), strict=True)]
+        weight_syms = [ca.SX.sym(name, *np.shape(np.atleast_1d(v)))
+                       for name, v in zip(("Q", "R", "R_inv", "x_scale", "u_scale"), weights,
+                                          strict=True)]
         w_c, w_r = ca.SX.sym("w_c", nd), ca.SX.sym("w_r", nd)
         K, residual, coupling = lqr_gain_parametric(n, m, n_c)(parts["A"], parts["B"], T, Ti,
-                                                              *weights)
+                                                              *weight_syms)
         model = Linearization(**parts)
         dd = (preview - ca.repmat(d_e.T, N, 1)).T
         values = model_parameters(pr, model, K, dd, x, u)
@@ -111,9 +111,9 @@ class FusedStep:
         outputs = [*rows[:3], K, coupling, residual, *lin_out, *tube_maps, *rows[3:]]
         names = ["a", "lba", "uba", "K", "coupling", "residual", "A", "B", "E", "g",
                  *(["Ze", "Zu"] if tube else []), *(["H", "h_g"] if qp.variable_cost else [])]
-        inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub, *weights, w_c,
-                  w_r]
-        self._constants = [*gain_weights(Q, R, x_range, u_range), qp.w_c, qp.w_r]
+        inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub, *weight_syms,
+                  w_c, w_r]
+        self._constants = [*weights, qp.w_c, qp.w_r]
         fn = ca.Function(f"rmpc_fused_{n_c}", inputs, outputs)
         self._call = FlatCall(flat_function(fn, f"rmpc_fused_{n_c}_flat", compile, expand=True))
         # views into the call's buffers, made once: a step writes and reads through them

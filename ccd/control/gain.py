@@ -48,8 +48,8 @@ class LQRGain:
         self.Q, self.R, self.x_range, self.u_range = Q, R, x_range, u_range
         self.compile = compile
         # the weights and scales are inputs of the gain function (one compiled function
-        # serves every weighting)
-        self._weights = gain_weights(Q, R, x_range, u_range)
+        # serves every weighting): (Q, R, R^-1, x_range, u_range)
+        self.weights = gain_weights(Q, R, x_range, u_range)
         # built on first use per controllable dimension and never changed after: a memo of
         # pure functions, not state (a result never depends on which were built before)
         self._fns: dict[int, Packed] = {}
@@ -88,7 +88,7 @@ class LQRGain:
         """
         if last is not None and last.n_controllable:
             K, res, coupling = self._fn(last.n_controllable)(lin.A, lin.B, last.T, last.T_inv,
-                                                              *self._weights)
+                                                              *self.weights)
             if coupling[0, 0] <= RANK_TOL and res[0, 0] <= RICCATI_TOL:
                 return K, last.n_controllable, last
         dec = controllable_decomposition(lin.A, lin.B, self.x_range, self.u_range,
@@ -96,7 +96,7 @@ class LQRGain:
         nc = dec.n_controllable
         if nc == 0:  # nothing to feed back: no gain (the robust rows judge the open loop)
             return np.zeros((self.n_u, self.n_x)), 0, dec
-        K, res, _ = self._fn(nc)(lin.A, lin.B, dec.T, dec.T_inv, *self._weights)
+        K, res, _ = self._fn(nc)(lin.A, lin.B, dec.T, dec.T_inv, *self.weights)
         if res[0, 0] <= RICCATI_TOL:
             return K, nc, dec
         A_cc, _, _, B_c = dec.blocks(lin.A, lin.B)

@@ -9,10 +9,11 @@ problem is one strictly convex QP, feasible or not (h_k of Alg. 1). YALMIP calls
 Converting numpy arguments at a CasADi call costs tens of microseconds whatever their size, so
 the rows and their tightening are one compiled CasADi function with one flat input and one
 flat output, called through zero-copy buffers (``ccd.model.plant.FlatCall``), and the QP is
-a dense active-set solver instance called through its own buffers (:class:`QPSolver`, one per
-mission: a hot start is controller state). DAQP (a dual active-set method for small dense MPC
-QPs) is the default: 24 against 96 microseconds per QP for qpOASES on a dual-tank mission's
-QPs, same solutions to 1e-16 (``bench/qp_solvers.py``; docs/performance.md).
+a dense active-set solver instance called through its own buffers (:class:`QPSolver`:
+qpOASES's hot start is controller state, so one instance per mission; DAQP keeps nothing
+between solves, so one serves them all). DAQP (a dual active-set method for small dense MPC
+QPs) is the default: 15-24 against 71-96 microseconds per QP for qpOASES on a dual-tank
+mission's QPs, same solutions to 1e-15 (``bench/qp_solvers.py``; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -169,10 +170,6 @@ class RobustQP:
         return (a.reshape((self.n_rows, self.n_var), order="F"), lba, np.maximum(uba, lba),
                 lba - uba)
 
-    def last_output(self) -> np.ndarray:
-        """Return the rows call's whole output buffer of the last :meth:`tighten` (a view)."""
-        return self._fn.output
-
     def cost(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the QP's Hessian and gradient of the last :meth:`tighten`.
 
@@ -262,9 +259,9 @@ class QPSolver:
                 "h": ca.Sparsity.dense(n_var, n_var), "a": ca.Sparsity.dense(n_rows, n_var)},
                 {**QP_PLUGINS[plugin](n_var, n_rows, check_tol), "error_on_fail": False})
             self._buf, self._trigger = self.fn.buffer()
-        self.H = np.asarray(H, float).ravel(order="F").copy()
         self.arrays = {
-            "h": self.H.copy(), "g": np.zeros(n_var), "a": np.zeros(n_rows * n_var),
+            "h": np.asarray(H, float).ravel(order="F").copy(), "g": np.zeros(n_var),
+            "a": np.zeros(n_rows * n_var),
             "lba": np.zeros(n_rows), "uba": np.zeros(n_rows),
             "lbx": np.full(n_var, -np.inf), "ubx": np.full(n_var, np.inf),
             "x0": np.zeros(n_var), "lam_x0": np.zeros(n_var), "lam_a0": np.zeros(n_rows)}

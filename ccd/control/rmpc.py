@@ -297,8 +297,8 @@ class RobustMPC:
         fn = self._fused.get(dec.n_controllable)
         if fn is None:
             fn = FusedStep(self.problem, self.plant.lin, self.qp, dec.n_controllable,
-                           self.Q, self.R, self.x_range, self.u_range,
-                           tube=self.options.tube == "mission", compile=self.compile)
+                           self.lqr.weights, tube=self.options.tube == "mission",
+                           compile=self.compile)
             self._fused[dec.n_controllable] = fn
         out = fn(x, u_e, preview, p, dec, n_active, terminal_step, self.rows.lb, self.rows.ub)
         # a sum is finite only when every term is (an overflow falls back too: the pieces
