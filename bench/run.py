@@ -140,7 +140,20 @@ def rmpc(out: dict) -> None:
                 _, state = mpc.step(k, x, u, prev, p, state)
         out[f"rmpc_step_{label}_s"] = median_time(run_steps, 5) / len(steps)
     out["rmpc_step_nlp_over_qp"] = out["rmpc_step_nlp_s"] / out["rmpc_step_qp_s"]
-    out["inner_eval_s"] = median_time(lambda: ev.evaluate(FEASIBLE), 7)
+    # the evaluation with its steps unrolled (ccd.control.unrolled, the default) against the
+    # same evaluation step by step, alternately
+    stepwise = Evaluator(problem, RCCDOptions.of())
+    stepwise.controller._unrollable = False
+    times = {"unrolled": [], "stepwise": []}
+    for _ in range(9):
+        for key, e in (("unrolled", ev), ("stepwise", stepwise)):
+            t0 = time.perf_counter()
+            e.evaluate(FEASIBLE)
+            times[key].append(time.perf_counter() - t0)
+    out["inner_eval_s"] = statistics.median(times["unrolled"])
+    out["inner_eval_stepwise_s"] = statistics.median(times["stepwise"])
+    out["inner_eval_unrolled_over_stepwise"] = (out["inner_eval_s"]
+                                                / out["inner_eval_stepwise_s"])
     # horizon against mission tube on one design feasible for both (a whole mission each)
     both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     mission = Evaluator(problem, RCCDOptions.of(tube="mission"))

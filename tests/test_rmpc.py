@@ -375,3 +375,46 @@ def test_one_daqp_instance_keeps_nothing_between_solves(dual_tank, tank_states):
         x_fresh = QPSolver(mpc.qp.H, mpc.qp.n_rows, plugin="daqp").solve(A, lba, uba)
         assert np.array_equal(x_shared, x_fresh)
         assert np.max(np.abs(x_shared - C)) < 1e-12
+
+
+def _same_evaluation(a, b) -> bool:
+    """Bit for bit: the result fields, and the run and its schedule when recorded."""
+    if (a.objective, a.design_objective, a.violation, a.k_fail, a.reason) != (
+            b.objective, b.design_objective, b.violation, b.k_fail, b.reason):
+        return False
+    if a.x is None or b.x is None:
+        return a.x is None and b.x is None
+    return all(np.array_equal(u, v) for u, v in (
+        (a.x, b.x), (a.u, b.u), *((getattr(a.schedule, f), getattr(b.schedule, f))
+                                  for f in ("c", "K", "x_e", "u_e"))))
+
+
+def test_unrolled_steps_give_the_step_by_step_bits(dual_tank, pump):
+    """Several steps as one call (ccd.control.unrolled) against the controller's step one at
+    a time: the same evaluations bit for bit, feasible or failing at any step, on the dual
+    tank, on a one-input plant with a path row and on one with a terminal row."""
+    import tests.certify_plants as cp
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    terminal = cp.make(terminal=lambda x, p: [x[1]],
+                       terminal_rows=(ccd.Signal("h2_end", "m", 0.94, 0.96),))
+    rng = np.random.default_rng(5)
+    feasible = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    for problem, horizon, centre, spread, n in ((dual_tank, 10, feasible, 0.3, 12),
+                                               (pump, 5, None, 1.0, 8),
+                                               (terminal, 5, None, 1.0, 8)):
+        lb, ub = decision_bounds(problem)
+        centre = (lb + ub) / 2 if centre is None else centre
+        zs = [np.clip(centre + spread * (ub - lb) * (rng.random(lb.size) - 0.5), lb, ub)
+              for _ in range(n)]
+        unrolled, stepwise = (Evaluator(problem, RCCDOptions.of(horizon=horizon))
+                              for _ in range(2))
+        stepwise.controller._unrollable = False
+        outcomes = set()
+        for z in zs:
+            a, b = unrolled.evaluate(z, record=True), stepwise.evaluate(z, record=True)
+            assert _same_evaluation(a, b), (a.reason, b.reason)
+            outcomes.add("feasible" if a.feasible else "at 0" if a.k_fail == 0 else "later")
+        assert unrolled.controller._unrolled  # the unrolled call did serve these runs
+        if problem is dual_tank:  # feasible runs, and runs failing inside a chunk
+            assert outcomes == {"feasible", "at 0", "later"}

@@ -113,20 +113,22 @@ class FusedStep:
                  *(["Ze", "Zu"] if tube else []), *(["H", "h_g"] if qp.variable_cost else [])]
         inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub, *weight_syms,
                   w_c, w_r]
-        self._constants = [*weights, qp.w_c, qp.w_r]
+        self.constants = [*weights, qp.w_c, qp.w_r]
         fn = ca.Function(f"rmpc_fused_{n_c}", inputs, outputs)
-        self._call = FlatCall(flat_function(fn, f"rmpc_fused_{n_c}_flat", compile, expand=True))
+        self.call = FlatCall(flat_function(fn, f"rmpc_fused_{n_c}_flat", compile, expand=True))
+        self.out_names = names
+        self.out_sizes = [fn.numel_out(i) for i in range(fn.n_out())]
         # views into the call's buffers, made once: a step writes and reads through them
-        self._inputs = [self._call.input[s].reshape(fn.size_in(i), order="F") for i, s in
+        self._inputs = [self.call.input[s].reshape(fn.size_in(i), order="F") for i, s in
                         enumerate(flat_slices([fn.numel_in(i) for i in range(fn.n_in())]))]
         self._outputs = dict(zip(names, (
-            self._call.output[s].reshape(fn.size_out(i), order="F") for i, s in
+            self.call.output[s].reshape(fn.size_out(i), order="F") for i, s in
             enumerate(flat_slices([fn.numel_out(i) for i in range(fn.n_out())]))),
             strict=True))
-        self.n_var = qp.n_var
+        self.n_var, self.n_rows = qp.n_var, qp.n_rows
         # the weights, scales and W of this controller: written once (this call's buffer is
         # its own and they never change)
-        for view, value in zip(self._inputs[10:], self._constants, strict=True):
+        for view, value in zip(self._inputs[10:], self.constants, strict=True):
             view[...] = np.reshape(value, view.shape, order="F")
 
     def __call__(self, x, u_e, preview, p, dec: Decomposition, n_active: int,
@@ -143,7 +145,7 @@ class FusedStep:
         vt[...] = terminal_step
         vlb[:, 0] = row_lb
         vub[:, 0] = row_ub
-        self._call.trigger()
+        self.call.trigger()
         o = self._outputs
         tube = (o["Ze"], o["Zu"]) if "Ze" in o else (None, None)
         cost = ((o["H"].reshape((self.n_var, self.n_var), order="F").copy(),

@@ -65,6 +65,11 @@ class InnerController(Protocol):
         Never raises for a numerical failure (that is an infeasible outcome with its reason).
         """
 
+    # Optional: ``run_steps(k, x, u_prev, previews, D, p, state) -> (block, state)``, steps
+    # k, k + 1, ... on the nominal plant at once (a ``ccd.control.unrolled.StepBlock``, each
+    # step exactly what ``step`` gives; None or an empty block: ``step`` takes step k). The
+    # evaluator uses it where a controller has it (``RobustMPC.run_steps``).
+
 
 @dataclass(frozen=True)
 class ControllerOptions(Options):

@@ -29,7 +29,7 @@ from ccd.control.rows import RowLayout, row_maps_function
 from ccd.model.calls import FlatCall, Packed, flat_function, flat_slices
 from ccd.model.problem import Problem
 
-__all__ = ["RobustQP", "QPSolver", "quiet_stdout"]
+__all__ = ["RobustQP", "QPSolver", "conic_function", "quiet_stdout"]
 
 
 class RobustQP:
@@ -244,6 +244,14 @@ QP_PLUGINS = {
 }
 
 
+def conic_function(n_var: int, n_rows: int, plugin: str, check_tol: float) -> ca.Function:
+    """CasADi's dense conic solver of the robust QP (quiet, failures reported, not raised)."""
+    with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
+        return ca.conic("rmpc", plugin, {
+            "h": ca.Sparsity.dense(n_var, n_var), "a": ca.Sparsity.dense(n_rows, n_var)},
+            {**QP_PLUGINS[plugin](n_var, n_rows, check_tol), "error_on_fail": False})
+
+
 class QPSolver:
     """One dense QP solver instance (DAQP or qpOASES, positive definite Hessian) on buffers.
 
@@ -254,10 +262,8 @@ class QPSolver:
     def __init__(self, H: np.ndarray, n_rows: int, plugin: str = "daqp",
                  check_tol: float = 1e-8) -> None:
         n_var = H.shape[0]
-        with quiet_stdout():  # qpOASES prints its licence banner when an instance is made
-            self.fn = ca.conic("rmpc", plugin, {
-                "h": ca.Sparsity.dense(n_var, n_var), "a": ca.Sparsity.dense(n_rows, n_var)},
-                {**QP_PLUGINS[plugin](n_var, n_rows, check_tol), "error_on_fail": False})
+        self.fn = conic_function(n_var, n_rows, plugin, check_tol)
+        with quiet_stdout():  # and qpOASES's memory, made here
             self._buf, self._trigger = self.fn.buffer()
         self.arrays = {
             "h": np.asarray(H, float).ravel(order="F").copy(), "g": np.zeros(n_var),

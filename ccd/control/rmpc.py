@@ -23,11 +23,25 @@ import numpy as np
 from ccd.control.fused import FusedStep
 from ccd.control.gain import RANK_TOL, RICCATI_TOL, LQRGain
 from ccd.control.protocol import StepOutcome, register_controller
-from ccd.control.qp import DUAL_ACTIVE_SET, QPSolver, RobustQP
+from ccd.control.qp import DUAL_ACTIVE_SET, STATELESS, QPSolver, RobustQP, conic_function
 from ccd.control.rmpc_options import RMPCOptions, resolve_compile
-from ccd.control.rows import row_groups, row_layout, step_parameters, step_parameters_tv
+from ccd.control.rows import (
+    plan_linearizations,
+    row_groups,
+    row_layout,
+    step_parameters,
+    step_parameters_tv,
+)
 from ccd.control.scaling import signal_ranges, weights
-from ccd.control.tube import Tube, empty_tube, hessians_function, propagate, tube_terms
+from ccd.control.tube import (
+    Tube,
+    curvature_box,
+    empty_tube,
+    hessians_function,
+    propagate,
+    tube_terms,
+)
+from ccd.control.unrolled import StepBlock, UnrolledSteps, unrollable
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
 from ccd.linalg import Decomposition
 from ccd.model.plant import Packed, SampledPlant, linearize
@@ -125,6 +139,12 @@ class RobustMPC:
         # built on first use per controllable dimension and never changed after: a memo of
         # pure functions, not state (as LQRGain's)
         self._fused: dict[int, FusedStep] = {}
+        # several steps and the plant between them as one call (ccd.control.unrolled): the
+        # paper's horizon tube with a stateless dual QP solver and a constant QP cost
+        self._unrollable = (self._fusable and opt.tube == "horizon"
+                            and opt.solver in STATELESS & DUAL_ACTIVE_SET
+                            and not self.qp.variable_cost)
+        self._unrolled: dict[int, UnrolledSteps] = {}
         self._h_half = np.diag(self.qp.H) / 2
         self._dual_qp = opt.solver in DUAL_ACTIVE_SET
         self._no_tube = np.zeros(self.rows.size)
@@ -277,6 +297,35 @@ class RobustMPC:
             plan = np.vstack([planned[1:], planned[-1:]])
         return outcome, RMPCState(decomposition=dec, tube=tube, qp=state.qp, plan=plan)
 
+    def run_steps(self, k: int, x: np.ndarray, u_prev: np.ndarray, previews: np.ndarray,
+                  D: np.ndarray, p: np.ndarray, state: RMPCState
+                  ) -> tuple[StepBlock | None, RMPCState]:
+        """Take steps k, k + 1, ... on the nominal plant x_{j+1} = F(x_j, u_j, D_j, p) at once.
+
+        Optional part of the controller protocol (the evaluator's fast path): up to ten steps
+        in one call (``ccd.control.unrolled``), each exactly what :meth:`step` would return,
+        stopping before the first step :meth:`step` must take itself (a new decomposition, an
+        infeasible or doubtful QP). None where the call does not apply (then :meth:`step`
+        takes step k). ``previews`` (n_steps, N_p, n_d) and ``D`` (n_steps, n_d): every step's
+        preview and nominal disturbance, as :meth:`step` and the plant get them.
+        """
+        dec = state.decomposition
+        if not (self._unrollable and self._fusable) or dec is None or not dec.n_controllable:
+            return None, state
+        fused = self._fused_fn(dec.n_controllable)
+        if not unrollable(fused):
+            return None, state
+        fn = self._unrolled.get(dec.n_controllable)
+        if fn is None:
+            pr, qp = self.problem, self.qp
+            fn = UnrolledSteps(fused, conic_function(qp.n_var, qp.n_rows, self.options.solver,
+                                                     self.options.check_tol),
+                               qp.H, self.F_step.fn, (pr.n_x, pr.n_u, pr.n_d, pr.n_p, self.N),
+                               self.compile)
+            self._unrolled[dec.n_controllable] = fn
+        return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
+                      self.options.check_tol), state
+
     # ------------------------------------------------------------------ helpers
     def _cost(self, C, H=None, g=None) -> float:
         """Return the QP's objective at C (without the output cost's constant)."""
@@ -294,12 +343,7 @@ class RobustMPC:
         dec = state.decomposition
         if not self._fusable or dec is None or not dec.n_controllable:
             return None
-        fn = self._fused.get(dec.n_controllable)
-        if fn is None:
-            fn = FusedStep(self.problem, self.plant.lin, self.qp, dec.n_controllable,
-                           self.lqr.weights, tube=self.options.tube == "mission",
-                           compile=self.compile)
-            self._fused[dec.n_controllable] = fn
+        fn = self._fused_fn(dec.n_controllable)
         out = fn(x, u_e, preview, p, dec, n_active, terminal_step, self.rows.lb, self.rows.ub)
         # a sum is finite only when every term is (an overflow falls back too: the pieces
         # then check each entry)
@@ -308,25 +352,19 @@ class RobustMPC:
             return None
         return out
 
-    def _plan(self, k, x, u_prev, preview, p, plan):
-        """Linearisations along the plan.
+    def _fused_fn(self, n_c: int) -> FusedStep:
+        """Return the fused step for n_c controllable directions (built on first use)."""
+        fn = self._fused.get(n_c)
+        if fn is None:
+            fn = FusedStep(self.problem, self.plant.lin, self.qp, n_c, self.lqr.weights,
+                           tube=self.options.tube == "mission", compile=self.compile)
+            self._fused[n_c] = fn
+        return fn
 
-        The plan's inputs (u_prev held at the first step) and its states re-simulated on the
-        nonlinear plant from x under the previewed loads.
-        """
-        pr, N = self.problem, self.N
-        u_bar = np.tile(u_prev, (N, 1)) if plan is None else np.asarray(plan, float)
-        x_bar = np.empty((N + 1, pr.n_x))
-        x_bar[0] = x
-        for i in range(N):
-            x_bar[i + 1] = self.F_step(x_bar[i], u_bar[i], preview[i], p)[0].ravel()
-        lins = [linearize(self.lin, x_bar[i], u_bar[i], preview[i], p) for i in range(N)]
-        end = None
-        remaining = pr.n_steps - k
-        if pr.n_terminal and remaining <= N:  # the terminal rows' model at the mission's end
-            i = remaining - 1
-            end = linearize(self.lin, x_bar[i + 1], u_bar[i], preview[i], p)
-        return lins, x_bar, u_bar, end
+    def _plan(self, k, x, u_prev, preview, p, plan):
+        """Linearisations along the plan (``ccd.control.rows.plan_linearizations``)."""
+        return plan_linearizations(self.problem, self.lin, self.F_step, self.N, k, x, u_prev,
+                                   preview, p, plan)
 
 
     def row_maps(self, lin, K, preview, x_e, u_e, d_e):
@@ -361,15 +399,8 @@ class RobustMPC:
 
     def _next_tube(self, tube: Tube, lin, K, point) -> Tube:
         """e_{k+1} = Phi e_k + E w_k (+ the curvature box when asked)."""
-        pr = self.problem
-        extra = None
-        if self._hess is not None:
-            # half-widths of the deviations of (x, u, d) over this step, and the second-order
-            # remainder 0.5 D'|H_i|D of each state's one-step map
-            half = np.concatenate([np.sum(np.abs(tube.G), axis=1),
-                                   np.sum(np.abs(K @ tube.G), axis=1), self.w_r])
-            H = self._hess(*point)[0].reshape(pr.n_x, half.size, half.size)
-            extra = 0.5 * np.einsum("i,kij,j->k", half, np.abs(H), half)
+        extra = (None if self._hess is None else
+                 curvature_box(tube, K, self.w_r, self._hess(*point)[0], self.problem.n_x))
         return propagate(tube, lin.A + lin.B @ K, K, lin.E, self.w_c, self.w_r, extra)
 
 

@@ -26,12 +26,12 @@ import casadi as ca
 import numpy as np
 
 from ccd.control.scaling import signal_ranges
-from ccd.model.plant import path_bounds, path_labels
+from ccd.model.plant import linearize, path_bounds, path_labels
 from ccd.model.problem import Problem
 
 __all__ = ["RowLayout", "row_layout", "row_groups", "symbolic_parameters", "symbolic_rows",
            "step_parameters", "step_parameters_tv", "model_parameters",
-           "row_maps_function", "KINDS"]
+           "row_maps_function", "KINDS", "plan_linearizations"]
 
 KINDS = ("state", "input", "rate", "path", "terminal")  # RowLayout.kind indexes this tuple
 
@@ -301,3 +301,26 @@ def row_maps_function(problem: Problem, rows: RowLayout, horizon: int,
     params = list(sym.values())
     maps = ca.Function("rmpc_maps", params, [Zc, z0, Zw, Ze, Zu])
     return maps, sym, (Zc, z0, Zw, Ze, Zu)
+
+
+def plan_linearizations(problem: Problem, lin, F_step, horizon: int, k: int, x, u_prev,
+                        preview, p, plan):
+    """Linearisations along the plan (``linearization="trajectory"``).
+
+    The plan's inputs (u_prev held at the first step) and its states re-simulated on the
+    nonlinear plant from x under the previewed loads. Returns (models, x_bar, u_bar, end):
+    ``end`` the terminal rows' model at the mission's end when it is inside the horizon.
+    """
+    pr, N = problem, horizon
+    u_bar = np.tile(u_prev, (N, 1)) if plan is None else np.asarray(plan, float)
+    x_bar = np.empty((N + 1, pr.n_x))
+    x_bar[0] = x
+    for i in range(N):
+        x_bar[i + 1] = F_step(x_bar[i], u_bar[i], preview[i], p)[0].ravel()
+    lins = [linearize(lin, x_bar[i], u_bar[i], preview[i], p) for i in range(N)]
+    end = None
+    remaining = pr.n_steps - k
+    if pr.n_terminal and remaining <= N:  # the terminal rows' model at the mission's end
+        i = remaining - 1
+        end = linearize(lin, x_bar[i + 1], u_bar[i], preview[i], p)
+    return lins, x_bar, u_bar, end

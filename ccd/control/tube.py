@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Tube", "empty_tube", "tube_terms", "propagate", "hessians_function"]
+__all__ = ["Tube", "empty_tube", "tube_terms", "propagate", "hessians_function", "curvature_box"]
 
 
 @dataclass(frozen=True)
@@ -66,3 +66,16 @@ def hessians_function(problem, F: ca.Function) -> ca.Function:
     xn = F(x, u, d, p)
     H = ca.vertcat(*(ca.vec(ca.hessian(xn[i], z)[0]) for i in range(problem.n_x)))
     return ca.Function("one_step_hessians", [x, u, d, p], [H])
+
+
+def curvature_box(tube: Tube, K: np.ndarray, w_r: np.ndarray, hessians: np.ndarray,
+                  n_x: int) -> np.ndarray:
+    """Each state's second-order remainder 0.5 D'|H_i|D over one step (``curvature=True``).
+
+    D: the half-widths of the deviations of (x, u, d) over the step (the tube's, its input's
+    through K, and W's); ``hessians``: :func:`hessians_function`'s output at the step.
+    """
+    half = np.concatenate([np.sum(np.abs(tube.G), axis=1), np.sum(np.abs(K @ tube.G), axis=1),
+                           w_r])
+    H = hessians.reshape(n_x, half.size, half.size)
+    return 0.5 * np.einsum("i,kij,j->k", half, np.abs(H), half)

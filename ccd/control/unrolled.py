@@ -1,0 +1,218 @@
+"""Several robust-MPC steps and the plant between them as one CasADi call, no Python per step.
+
+While the staircase decomposition holds, a step of the robust MPC (paper's horizon tube,
+``linearization="step"``, DAQP) is the fused compiled call (``ccd.control.fused``), one QP and
+the nominal plant step x_{k+1} = F(x_k, u_k, d_k, p). :class:`UnrolledSteps` strings
+``CHUNK_STEPS`` of them into one MX function with the QP solver inside (CasADi's DAQP
+interface, which keeps nothing between solves), called through zero-copy buffers: the
+Python around each step (about 45 us of a 90 us step, docs/performance.md) is paid once per
+chunk.
+
+Every step also returns what the step-by-step path checks before it accepts a step (the
+decomposition's coupling and Riccati residual, the finiteness of the model and of the rows,
+the empty-band gap, the QP solution's worst row). The caller accepts the chunk's steps up to
+the first that fails any check, and takes that one step by step: that path then redoes the
+decomposition, or reports the infeasibility, exactly as if no step had been unrolled. The
+accepted steps are the step-by-step path's numbers bit for bit (the same compiled functions
+on the same inputs; tests/test_rmpc.py), the only difference being the solution check's
+A C, computed here in another summation order: a step is accepted here only with a margin
+(``CHECK_MARGIN``) below the tolerance, and a step inside that margin goes step by step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from ccd.control.fused import FusedStep
+from ccd.control.gain import RANK_TOL, RICCATI_TOL
+
+__all__ = ["UnrolledSteps", "StepBlock", "unrollable", "CHUNK_STEPS", "CHECK_MARGIN"]
+
+# Steps per call. A chunk runs to its end even when a step inside it fails (the steps after
+# it are discarded), so a longer chunk wastes more on a mission that stops early; a shorter
+# one pays the call's own cost more often. 10 steps: the call's overhead is about one step's
+# cost, and an infeasible mission wastes at most 9 steps (bench/run.py's rmpc section,
+# docs/performance.md).
+CHUNK_STEPS = 10
+# A C here and in numpy differ by rounding (under 1e-14 of the rows' range units at the
+# dual tank's magnitudes): a solution whose worst row is within this of check_tol is left to
+# the step-by-step check (range units; far below any tolerance a user sets).
+CHECK_MARGIN = 1e-12
+
+# rows of the per-step checks output
+_CHECKS = ("coupling", "residual", "model_sum", "a_sum", "lba_sum", "uba_sum", "gap", "viol",
+           "c_sum", "az_sum", "posed")
+
+
+class StepBlock(NamedTuple):
+    """Consecutive accepted steps j = 0 .. size - 1 from mission step k.
+
+    ``x_next`` (size, n_x): the nominal plant's state after each step; ``u``, ``c``, ``K``,
+    ``x_e``, ``u_e``: what each step's :class:`ccd.control.protocol.StepOutcome` holds.
+    """
+
+    x_next: np.ndarray
+    u: np.ndarray
+    c: np.ndarray
+    K: np.ndarray
+    x_e: np.ndarray
+    u_e: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """Number of steps in the block."""
+        return self.x_next.shape[0]
+
+
+class UnrolledSteps:
+    """``CHUNK_STEPS`` steps of the fused robust MPC and the nominal plant as one call.
+
+    Parameters
+    ----------
+    fused : FusedStep
+        The step's compiled call (its flat function and constant inputs).
+    qp_fn : casadi.Function
+        A conic solver of the step's QP (``ccd.control.qp.conic_function``).
+    H : ndarray (n_var, n_var)
+        The QP's constant Hessian.
+    plant_flat : casadi.Function
+        The sampled plant's step with one flat input (x, u, d, p) and one flat output.
+    sizes : tuple
+        (n_x, n_u, n_d, n_p, horizon).
+    compile : bool
+        Compile the solution check to C (``ccd.compile``).
+    """
+
+    def __init__(self, fused: FusedStep, qp_fn: ca.Function, H: np.ndarray,
+                 plant_flat: ca.Function, sizes: tuple, compile: bool) -> None:
+        n, m, nd, n_p, N = sizes
+        L = CHUNK_STEPS
+        flat = fused.call.fn
+        n_rows, n_var = fused.n_rows, fused.n_var
+        x0, u0 = ca.MX.sym("x", n), ca.MX.sym("u_prev", m)
+        preview, d = ca.MX.sym("previews", N, nd * L), ca.MX.sym("d", nd, L)
+        n_active, terminal = ca.MX.sym("n_active", L), ca.MX.sym("terminal_step", L)
+        p, T, Ti = ca.MX.sym("p", n_p), ca.MX.sym("T", n, n), ca.MX.sym("T_inv", n, n)
+        row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
+        constants = [ca.DM(np.ravel(c, order="F")) for c in fused.constants]
+        offsets = np.concatenate([[0], np.cumsum(fused.out_sizes)]).astype(int)
+        part = dict(zip(fused.out_names, zip(offsets[:-1], offsets[1:], strict=True),
+                        strict=True))
+        zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
+        check = _check_function(n_rows, n_var, compile)
+        out = {k: [] for k in ("x", "u", "c", "K", "checks")}
+        x, u = x0, u0
+        for j in range(L):
+            o = flat(ca.vertcat(x, u, ca.vec(preview[:, j * nd:(j + 1) * nd]), p, ca.vec(T),
+                                ca.vec(Ti), n_active[j], terminal[j], row_lb, row_ub,
+                                *constants))
+            seg = {name: o[int(a):int(b)] for name, (a, b) in part.items()}
+            a, lba, uba_raw = seg["a"], seg["lba"], seg["uba"]
+            uba = ca.fmax(uba_raw, lba)
+            sums = [ca.sum1(v) for v in (ca.vertcat(seg["A"], seg["g"]), a, lba, uba)]
+            # a step with bounds the solver rejects (NaN, an infinite bound on the wrong
+            # side) fails its checks below; its QP gets trivial bounds instead (the solver
+            # raises on those; a NaN in A it solves, to a point the checks reject)
+            # (s <= inf: false for a NaN only; CasADi simplifies s == s to true)
+            posed = ((sums[2] <= ca.inf) * (sums[3] <= ca.inf)
+                     * (ca.mmax(lba) < ca.inf) * (ca.mmin(uba) > -ca.inf))
+            C = qp_fn(h=H, g=zeros_v, a=ca.reshape(a, n_rows, n_var),
+                      lba=ca.if_else(posed, lba, -1), uba=ca.if_else(posed, uba, 1),
+                      lbx=-ca.inf, ubx=ca.inf, x0=zeros_v, lam_x0=zeros_v,
+                      lam_a0=zeros_r)["x"]
+            c0 = C[:m]
+            u_next = u + c0
+            x_next = plant_flat(ca.vertcat(x, u_next, d[:, j], p))
+            out["checks"].append(ca.vertcat(seg["coupling"], seg["residual"], *sums,
+                                            ca.mmax(lba - uba_raw), check(a, C, lba, uba),
+                                            posed))
+            for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
+                out[key].append(v)
+            x, u = x_next, u_next
+        inputs = [x0, u0, preview, d, n_active, terminal, p, T, Ti, row_lb, row_ub]
+        self.fn = ca.Function("rmpc_unrolled", inputs,
+                              [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "checks")])
+        self.sizes, self.n_rows = sizes, n_rows
+        # zero-copy buffers, bound once: a call writes the inputs and reads the outputs
+        self._buf, self._trigger = self.fn.buffer()
+        self._in = [np.zeros(self.fn.size_in(i), order="F") for i in range(self.fn.n_in())]
+        self._out = [np.zeros(self.fn.size_out(i), order="F") for i in range(self.fn.n_out())]
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+
+    def run(self, problem, k: int, x, u_prev, previews, D, p, dec, rows,
+            check_tol: float) -> StepBlock:
+        """Run steps k .. k + CHUNK_STEPS - 1 (inside the mission); return the accepted ones.
+
+        ``previews`` (n_steps, N, n_d) and ``D`` (n_steps, n_d): the mission's; ``rows``
+        the controller's ``RowLayout`` (its bounds).
+        """
+        n, N = problem.n_steps, self.sizes[4]
+        ks = np.minimum(np.arange(k, k + CHUNK_STEPS), n - 1)  # past the end: padding
+        terminal = (np.where(n - ks <= N, n - ks, -1) if problem.n_terminal
+                    else np.full(ks.size, -1))
+        block = self(x, u_prev, previews[ks], D[ks], np.minimum(N, n - ks), terminal, p, dec,
+                     rows.lb, rows.ub, check_tol)
+        return block if block.size <= n - k else StepBlock(*(v[:n - k] for v in block))
+
+    def __call__(self, x, u_prev, previews, d, n_active, terminal, p, dec, row_lb, row_ub,
+                 check_tol: float) -> StepBlock:
+        """Run ``CHUNK_STEPS`` steps and return the accepted ones (possibly none).
+
+        ``previews`` (CHUNK_STEPS, N, n_d), ``d`` (CHUNK_STEPS, n_d), ``n_active`` and
+        ``terminal`` (CHUNK_STEPS,): each step's preview, nominal disturbance, active rows
+        and terminal step, the rows past the mission's end padded with any valid values
+        (their steps are discarded by the caller).
+        """
+        n, m, nd = self.sizes[:3]
+        vx, vu, vprev, vd, vn, vt, vp, vT, vTi, vlb, vub = self._in
+        vx[:, 0], vu[:, 0], vp[:, 0] = x, u_prev, p
+        vprev[...] = np.concatenate(previews, axis=1)    # (N, n_d * L): step j's block j
+        vd[...] = np.asarray(d).T
+        vn[:, 0], vt[:, 0] = n_active, terminal
+        vT[...], vTi[...] = dec.T, dec.T_inv
+        vlb[:, 0], vub[:, 0] = row_lb, row_ub
+        self._trigger()
+        X, U, Cs, Ks, checks = self._out
+        ch = dict(zip(_CHECKS, checks, strict=True))
+        with np.errstate(invalid="ignore"):
+            ok = ((ch["coupling"] <= RANK_TOL) & (ch["residual"] <= RICCATI_TOL)
+                  & np.isfinite(ch["model_sum"]) & np.isfinite(ch["a_sum"])
+                  & ~np.isnan(ch["lba_sum"]) & ~np.isnan(ch["uba_sum"])
+                  & (ch["gap"] <= check_tol) & np.isfinite(ch["c_sum"])
+                  & np.isfinite(ch["az_sum"])
+                  & (ch["viol"] <= check_tol - CHECK_MARGIN) & (ch["posed"] == 1))
+        j = int(np.argmin(ok)) if not ok.all() else ok.size
+        x_next, u = X[:, :j].T.copy(), U[:, :j].T.copy()
+        x_e = np.vstack([np.asarray(x, float)[None], x_next[:-1]])[:j]
+        u_e = np.vstack([np.asarray(u_prev, float)[None], u[:-1]])[:j]
+        K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
+        return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e)
+
+
+def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
+    """Return the solution check (a, C, lba, uba) -> (worst row, sum C, sum A C).
+
+    The controller's check; A C as SX, compiled: as an MX product it cost more than the rest
+    of the unrolled step's glue together (docs/performance.md).
+    """
+    a, C = ca.SX.sym("a", n_rows * n_var), ca.SX.sym("C", n_var)
+    lba, uba = ca.SX.sym("lba", n_rows), ca.SX.sym("uba", n_rows)
+    az = ca.mtimes(ca.reshape(a, n_rows, n_var), C)
+    fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
+                     [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
+                                 ca.sum1(az))])
+    if compile:
+        from ccd.compile import compiled
+        fn = compiled(fn)
+    return fn
+
+
+def unrollable(fused: FusedStep) -> bool:
+    """Whether a fused step's outputs are those :class:`UnrolledSteps` reads."""
+    return not ({"Ze", "H"} & set(fused.out_names))
