@@ -20,7 +20,6 @@ from ccd.control.policy import AffineSchedule
 from ccd.control.protocol import CONTROLLERS
 from ccd.control.rmpc import resolve_compile
 from ccd.control.scaling import signal_ranges
-from ccd.control.unrolled import StepBlock
 from ccd.model.cost import Costs
 from ccd.model.plant import Packed, SampledPlant
 from ccd.model.problem import Problem
@@ -157,37 +156,36 @@ class Evaluator:
             block = None
             if fast is not None:
                 block, state = fast(k, x, u_prev, self._previews, self.D, p, state)
-            if block is None or not block.size:
+            if block is None or not block.size:  # one step by the controller's step
                 out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
                 if not out.feasible:
                     return stop(k, (n - k) / n, out.reason)
                 x_next = self.F_step.flat(x, out.u, self.D[k], p)
-                block = StepBlock(*(np.asarray(v)[None] for v in (
-                    x_next, out.u, out.c, out.K, out.x_e, out.u_e)))
-            m = block.size
+                over = np.maximum(self.x_lb - x_next, x_next - self.x_ub)
+                excess = np.max(over / self.x_range)
+                if not excess <= 1e-9:  # also a NaN or infinite x_next
+                    return stop(k, *self._out_of_bounds(k, over, excess))
+                if self._Z is not None:  # the algebraic equations solved at the sample
+                    residual = float(self._Z(x_next, out.u, self.D[k], p)[1][0, 0])
+                    if not residual <= ALG_TOL:
+                        return stop(k, (n - k) / n, f"the algebraic equations are not solved "
+                                    f"at x_{k + 1} (residual {residual:.3g})")
+                X[k + 1], U[k], c[k], K[k], x_e[k], u_e[k] = (x_next, out.u, out.c, out.K,
+                                                              out.x_e, out.u_e)
+                x, u_prev = x_next, out.u
+                k += 1
+                continue
             over = np.maximum(self.x_lb - block.x_next, block.x_next - self.x_ub)
             excess = np.max(over / self.x_range, axis=1)
             bad = np.flatnonzero(~(excess <= 1e-9))  # also a NaN or infinite x_next
-            if bad.size:
-                m = int(bad[0])
+            m = int(bad[0]) if bad.size else block.size
             X[k + 1:k + m + 1] = block.x_next[:m]
             for out_array, values in ((U, block.u), (c, block.c), (K, block.K),
                                       (x_e, block.x_e), (u_e, block.u_e)):
                 out_array[k:k + m] = values[:m]
-            if bad.size:
-                k += m
-                row, e = over[m], float(excess[m])
-                worst = int(np.nanargmax(row)) if np.any(np.isfinite(row)) else 0
-                e = e if np.isfinite(e) else 1.0
-                return stop(k, (n - k) / n + e,
-                            f"nonlinear x_{k + 1} leaves the bounds of {pr.states[worst].name} "
-                            f"by {e:.3g} of its range")
-            if self._Z is not None:  # the algebraic equations solved at the sample
-                residual = float(self._Z(block.x_next[0], block.u[0], self.D[k], p)[1][0, 0])
-                if not residual <= ALG_TOL:
-                    return stop(k, (n - k) / n, f"the algebraic equations are not solved at "
-                                f"x_{k + 1} (residual {residual:.3g})")
             k += m
+            if bad.size:
+                return stop(k, *self._out_of_bounds(k, over[m], excess[m]))
             x, u_prev = X[k].copy(), U[k - 1].copy()
         if self._path is not None:  # the run's path rows (and algebraic bounds), all at once
             bad = self._path_violation(X, U, p)
@@ -205,6 +203,14 @@ class Evaluator:
         if not record:
             return Evaluation(obj, dobj, 0.0, n, "")
         return Evaluation(obj, dobj, 0.0, n, "", X, U, schedule)
+
+    def _out_of_bounds(self, k: int, over: np.ndarray, excess: float) -> tuple[float, str]:
+        """(graded violation, reason) of x_{k+1} outside the state bounds by ``over``."""
+        pr, n = self.problem, self.problem.n_steps
+        worst = int(np.nanargmax(over)) if np.any(np.isfinite(over)) else 0
+        e = float(excess) if np.isfinite(excess) else 1.0
+        return (n - k) / n + e, (f"nonlinear x_{k + 1} leaves the bounds of "
+                                 f"{pr.states[worst].name} by {e:.3g} of its range")
 
     def _path_violation(self, X, U, p):
         """(first step, graded violation, reason) of the run's path rows, or None.
