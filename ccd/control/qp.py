@@ -198,10 +198,13 @@ class RobustQP:
         hi[inactive] = np.inf
         return lo, hi
 
-    def conflict(self, Zc, lo, hi, tol: float) -> str:
-        """Rows that must give way: min sum(slack) s.t. lo - s <= A C <= hi + s (an LP)."""
+    def conflict(self, A, lo, hi, tol: float) -> str:
+        """Rows that must give way, from the scaled rows lo <= A C <= hi of an infeasible QP.
+
+        The elastic LP min sum(s) s.t. lo - s <= A C <= hi + s, s >= 0 (HiGHS, through scipy;
+        through CasADi's HiGHS interface it took as long: 3.1 against 2.7-2.9 ms).
+        """
         import scipy.optimize
-        A = Zc / self.rows.scale[:, None]
         n_rows, n_c = A.shape
         fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
         # variables [C, s]; rows: -A C - s <= -lo (finite lo), A C - s <= hi (finite hi)

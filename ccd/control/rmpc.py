@@ -220,11 +220,7 @@ class RobustMPC:
                 K, n_c, dec = self.lqr.gain(lin, state.decomposition)
             except NotStabilizableError as exc:
                 return fail(f"LQR: {exc}")
-        if fused is not None:  # the whole model again, on the slow path only
-            def make_args():
-                return self.qp.args(step_parameters(pr, linearize(self.lin, x, u_e, d_e, p),
-                                                    K, preview, x, u_e, d_e))
-        elif not self.time_varying:
+        if not self.time_varying:
             def make_args():
                 return self.qp.args(step_parameters(pr, lin, K, preview, x, u_e, d_e))
         else:
@@ -264,10 +260,10 @@ class RobustMPC:
             if not accepted:
                 stats = state.qp.stats()
                 status = str(stats.get("return_status", ""))
-                if not stats.get("success", False):  # diagnose on the slow path
-                    why = self._diagnose(args if args is not None else make_args(), n_active,
-                                         t_margin, t_shift, status, terminal_step)
-                    return fail(why, K, n_controllable=n_c)
+                if not stats.get("success", False):  # why: the rows in conflict (an LP)
+                    why = self.qp.conflict(A, lba, uba, opt.check_tol)
+                    return fail(f"robust QP infeasible ({opt.solver}: {status}); {why}", K,
+                                n_controllable=n_c)
                 viol_rows = np.maximum(lba - az, az - uba)
         else:
             C, _, status = self._nlp.solve(step_parameters(pr, lin, K, preview, x, u_e, d_e),
@@ -388,14 +384,6 @@ class RobustMPC:
                 f"band by {gap[i]:.4g} range units): W"
                 + (" with the back-off" if self.options.backoff else "")
                 + " is too large for this step")
-
-    def _diagnose(self, args, n_active, t_margin, t_shift, status, terminal_step=-1) -> str:
-        """Why the QP failed: an empty tightened band, or infeasibility of the rows jointly."""
-        Zc, _, lo, hi = self._bounds(args, n_active, t_margin, t_shift, terminal_step)
-        if np.max(lo - hi) > self.options.check_tol:
-            return self._empty_band(lo - hi)
-        return (f"robust QP infeasible ({self.options.solver}: {status}); "
-                f"{self.qp.conflict(Zc, lo, hi, self.options.check_tol)}")
 
     def _next_tube(self, tube: Tube, lin, K, point) -> Tube:
         """e_{k+1} = Phi e_k + E w_k (+ the curvature box when asked)."""
