@@ -418,3 +418,19 @@ def test_unrolled_steps_give_the_step_by_step_bits(dual_tank, pump):
         assert unrolled.controller._unrolled  # the unrolled call did serve these runs
         if problem is dual_tank:  # feasible runs, and runs failing inside a chunk
             assert outcomes == {"feasible", "at 0", "later"}
+
+
+def test_unrolled_steps_with_the_uncompiled_check(dual_tank, monkeypatch):
+    """A row matrix past CHECK_COMPILE_MAX is checked by CasADi's virtual machine: the same
+    evaluations bit for bit as step by step."""
+    import ccd.control.unrolled as unrolled
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    monkeypatch.setattr(unrolled, "CHECK_COMPILE_MAX", 0)
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    fast, stepwise = (Evaluator(dual_tank, RCCDOptions.of()) for _ in range(2))
+    stepwise.controller._unrollable = False
+    a, b = fast.evaluate(z, record=True), stepwise.evaluate(z, record=True)
+    assert a.feasible and _same_evaluation(a, b)
+    (fn,) = fast.controller._unrolled.values()
+    assert fn.check.is_a("MXFunction")  # the check inside is not the compiled one

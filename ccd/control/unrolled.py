@@ -41,6 +41,10 @@ CHUNK_STEPS = 10
 # dual tank's magnitudes): a solution whose worst row is within this of check_tol is left to
 # the step-by-step check (range units; far below any tolerance a user sets).
 CHECK_MARGIN = 1e-12
+# Largest row matrix (entries) whose solution check is compiled to C: its compile time grows
+# with it (0.7 s at the dual tank's 2000 entries, 7.7 s at 18000, 75 s at 72000: measured),
+# past this it is evaluated by CasADi's virtual machine instead.
+CHECK_COMPILE_MAX = 5000
 
 # rows of the per-step checks output
 _CHECKS = ("coupling", "residual", "model_sum", "a_sum", "lba_sum", "uba_sum", "gap", "viol",
@@ -102,7 +106,7 @@ class UnrolledSteps:
         part = dict(zip(fused.out_names, zip(offsets[:-1], offsets[1:], strict=True),
                         strict=True))
         zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
-        check = _check_function(n_rows, n_var, compile)
+        self.check = check = _check_function(n_rows, n_var, compile)
         out = {k: [] for k in ("x", "u", "c", "K", "checks")}
         x, u = x0, u0
         for j in range(L):
@@ -198,16 +202,19 @@ class UnrolledSteps:
 def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
     """Return the solution check (a, C, lba, uba) -> (worst row, sum C, sum A C).
 
-    The controller's check; A C as SX, compiled: as an MX product it cost more than the rest
-    of the unrolled step's glue together (docs/performance.md).
+    The controller's check. Compiled (SX, then C) up to ``CHECK_COMPILE_MAX`` entries of A:
+    as an MX product it cost more than the rest of the unrolled step's glue together
+    (docs/performance.md); past that, compiling it would take longer than it saves.
     """
-    a, C = ca.SX.sym("a", n_rows * n_var), ca.SX.sym("C", n_var)
-    lba, uba = ca.SX.sym("lba", n_rows), ca.SX.sym("uba", n_rows)
+    small = compile and n_rows * n_var <= CHECK_COMPILE_MAX
+    sym = ca.SX if small else ca.MX
+    a, C = sym.sym("a", n_rows * n_var), sym.sym("C", n_var)
+    lba, uba = sym.sym("lba", n_rows), sym.sym("uba", n_rows)
     az = ca.mtimes(ca.reshape(a, n_rows, n_var), C)
     fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
                      [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
                                  ca.sum1(az))])
-    if compile:
+    if small:
         from ccd.compile import compiled
         fn = compiled(fn)
     return fn
