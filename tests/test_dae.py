@@ -216,3 +216,17 @@ def test_an_output_cost_in_the_inner_mpc_follows_the_named_row():
         Evaluator(pr, RCCDOptions.of(output_cost={"qq": 1.0}))
     with pytest.raises(ccd.ProblemDefinitionError, match="output_cost"):
         ccd.solve(pr, method="rccd", output_cost={"q": -1.0})
+
+
+def test_trajectory_linearisation_with_a_terminal_row_far_from_the_end():
+    """linearization="trajectory" on a plant with a terminal row, while the mission's end is
+    past the horizon (the terminal rows inactive): the run goes on, its end is checked."""
+    import tests.certify_plants as cp
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    pr = cp.make(terminal=lambda x, p: [x[1]],
+                 terminal_rows=(ccd.Signal("h2_end", "m", 0.9, 1.0),))
+    ev = Evaluator(pr, RCCDOptions.of(horizon=5, linearization="trajectory"))
+    lb, ub = decision_bounds(pr)
+    out = ev.evaluate((lb + ub) / 2)
+    assert out.k_fail == pr.n_steps, out.reason

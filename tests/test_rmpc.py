@@ -434,3 +434,85 @@ def test_unrolled_steps_with_the_uncompiled_check(dual_tank, monkeypatch):
     assert a.feasible and _same_evaluation(a, b)
     (fn,) = fast.controller._unrolled.values()
     assert fn.check.is_a("MXFunction")  # the check inside is not the compiled one
+
+
+def _rotating(n_steps: int = 30):
+    """x' = -a x + (cos d, sin d) u: a controllable direction that turns with the previewed
+    disturbance, so the decomposition moves at every step."""
+    import casadi as ca
+    return ccd.Problem(
+        name="rotating",
+        states=(ccd.Signal("x1", "m", -1.0, 1.0, init_lb=-0.2, init_ub=0.2),
+                ccd.Signal("x2", "m", -1.0, 1.0, init_lb=-0.2, init_ub=0.2)),
+        inputs=(ccd.Signal("u", "N", -1.0, 1.0),), disturbances=(ccd.Signal("theta", "rad"),),
+        params=(ccd.Signal("a", "1/s", 0.2, 2.0),),
+        dynamics=lambda x, u, d, p: [-p[0] * x[0] + ca.cos(d[0]) * u[0] + 0.05,
+                                     -p[0] * x[1] + ca.sin(d[0]) * u[0] - 0.05],
+        objective=lambda p, x0: p[0], dt=0.5, n_steps=n_steps,
+        d_nominal=np.linspace(0.0, 1.2, n_steps)[:, None], w_lb=np.array([-0.005]),
+        w_ub=np.array([0.005]))
+
+
+def test_a_declined_fast_path_is_tried_again_later_and_later():
+    """Where the decomposition moves at every step the unrolled call declines each step: the
+    evaluator then tries it after 1, 2, 4, ... steps, and the run is the step-by-step one."""
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    problem = _rotating()
+    fast, stepwise = (Evaluator(problem, RCCDOptions.of(horizon=10)) for _ in range(2))
+    stepwise.controller._unrollable = False
+    calls = []
+    run_steps = fast.controller.run_steps
+
+    def counted(k, *args):
+        block, state = run_steps(k, *args)
+        calls.append((k, None if block is None else block.size))
+        return block, state
+    fast.controller.run_steps = counted
+    lb, ub = decision_bounds(problem)
+    a = fast.evaluate((lb + ub) / 2, record=True)
+    b = stepwise.evaluate((lb + ub) / 2, record=True)
+    assert a.feasible and _same_evaluation(a, b)
+    declined = [k for k, size in calls if size == 0]
+    assert len(declined) >= 3 and len(calls) <= 8, calls  # not one chunk per step
+    assert all(b - a >= 2 ** i for i, (a, b) in enumerate(zip(declined, declined[1:])))
+
+
+def test_a_subclass_step_is_not_bypassed(dual_tank):
+    """The fast path reproduces RobustMPC.step: a subclass that overrides step sees every step."""
+    from ccd.control.rmpc import RobustMPC
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    seen = []
+
+    class Logged(RobustMPC):
+        def step(self, k, *args):
+            seen.append(k)
+            return super().step(k, *args)
+    ev = Evaluator(dual_tank, RCCDOptions.of())
+    ev.controller.__class__ = Logged
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    assert ev.evaluate(z).feasible and seen == list(range(dual_tank.n_steps))
+
+
+def test_a_row_that_overflows_is_reported_not_raised():
+    """A path row at -inf with finite derivatives puts both tightened bounds at +inf: an
+    infeasible step with its reason, not DAQP's ill-posed error."""
+    import casadi as ca
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    n = 20
+    problem = ccd.Problem(
+        name="overflow",
+        states=(ccd.Signal("h", "m", 0.5, 1.5, init_lb=1.0, init_ub=1.0),),
+        inputs=(ccd.Signal("q", "m3/s", 0.0, 3.0),),
+        disturbances=(ccd.Signal("d", "m3/s", 0.0, 5.0),),
+        params=(ccd.Signal("P", "-", 0.0, 800.0),),
+        dynamics=lambda x, u, d, p: [u[0] - d[0]], objective=lambda p, x0: p[0], dt=1.0,
+        n_steps=n, d_nominal=np.full((n, 1), 0.4), w_lb=np.array([-0.01]),
+        w_ub=np.array([0.01]),
+        path=lambda x, u, d, p: [u[0] + 10.0 - ca.exp(p[0])], path_names=("rating",))
+    ev = Evaluator(problem, RCCDOptions.of(horizon=5))
+    assert ev.evaluate(np.array([1.0, 1.0, 0.4])).feasible
+    out = ev.evaluate(np.array([750.0, 1.0, 0.4]))  # exp(750) overflows
+    assert out.k_fail == 0 and "not finite" in out.reason

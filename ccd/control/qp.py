@@ -167,8 +167,9 @@ class RobustQP:
         The QP gets uba raised to lba where a band is empty (it stays well-posed); the gap
         reports the empty band.
         """
-        return (a.reshape((self.n_rows, self.n_var), order="F"), lba, np.maximum(uba, lba),
-                lba - uba)
+        with np.errstate(invalid="ignore"):  # a row at +inf on both sides: the caller's
+            gap = lba - uba
+        return a.reshape((self.n_rows, self.n_var), order="F"), lba, np.maximum(uba, lba), gap
 
     def cost(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the QP's Hessian and gradient of the last :meth:`tighten`.

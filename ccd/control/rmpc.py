@@ -244,8 +244,10 @@ class RobustMPC:
             A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                                self.rows.ub, t_margin, t_shift)
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
-        # NaN rows (inf bounds are inactive rows: a sum is NaN only with a NaN)
-        if np.isnan(A.sum()) or np.isnan(lba.sum()) or np.isnan(uba.sum()):
+        # NaN rows (inf bounds are inactive rows: a sum is NaN only with a NaN), or a bound at
+        # the wrong infinity (a row that overflowed)
+        if (np.isnan(A.sum()) or np.isnan(lba.sum()) or np.isnan(uba.sum())
+                or np.any(lba == np.inf) or np.any(uba == -np.inf)):
             return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)
@@ -306,7 +308,8 @@ class RobustMPC:
         preview and nominal disturbance, as :meth:`step` and the plant get them.
         """
         dec = state.decomposition
-        if not (self._unrollable and self._fusable) or dec is None or not dec.n_controllable:
+        if (not (self._unrollable and self._fusable) or dec is None or not dec.n_controllable
+                or type(self).step is not RobustMPC.step):  # a subclass's step is its own
             return None, state
         fused = self._fused_fn(dec.n_controllable)
         if not unrollable(fused):

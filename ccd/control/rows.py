@@ -223,7 +223,8 @@ def step_parameters_tv(problem: Problem, lins: list, K, x_bar, u_bar, u_prev, en
         N = len(lins)
         out.update(h=np.zeros((1, N)), Hx=np.zeros((1, problem.n_x * N)),
                    Hu=np.zeros((1, problem.n_u * N)), Hd=np.zeros((1, problem.n_d * N)))
-    if problem.n_terminal:
+    if problem.n_terminal:  # the rows are inactive while the end is past the horizon
+        end = lins[-1] if end is None else end
         out.update(t=end.t, Tx=end.Tx, Tu=end.Tu, Td=end.Td)
     else:
         out.update(t=np.zeros(1), Tx=np.zeros((1, problem.n_x)),

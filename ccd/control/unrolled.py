@@ -37,10 +37,15 @@ __all__ = ["UnrolledSteps", "StepBlock", "unrollable", "CHUNK_STEPS", "CHECK_MAR
 # cost, and an infeasible mission wastes at most 9 steps (bench/run.py's rmpc section,
 # docs/performance.md).
 CHUNK_STEPS = 10
-# A C here and in numpy differ by rounding (under 1e-14 of the rows' range units at the
-# dual tank's magnitudes): a solution whose worst row is within this of check_tol is left to
-# the step-by-step check (range units; far below any tolerance a user sets).
+# A C here and in numpy differ by rounding (bounded by the relative term in UnrolledSteps,
+# under 1e-13 at the dual tank's magnitudes): a solution whose worst row is within this and
+# that bound of check_tol is left to the step-by-step check (range units; the absolute part
+# covers the subtraction from the bounds, far below any tolerance a user sets).
 CHECK_MARGIN = 1e-12
+# Largest magnitude of the model's, the rows' and the bounds' entries accepted here: below it no
+# sum of them (up to 1e10 entries) can overflow in any order, so numpy's sums, which the
+# step-by-step path checks, are finite exactly when these are.
+MAGNITUDE_MAX = 1e290
 # Largest row matrix (entries) whose solution check is compiled to C: its compile time grows
 # with it (0.7 s at the dual tank's 2000 entries, 7.7 s at 18000, 75 s at 72000: measured),
 # past this it is evaluated by CasADi's virtual machine instead.
@@ -48,7 +53,7 @@ CHECK_COMPILE_MAX = 5000
 
 # rows of the per-step checks output
 _CHECKS = ("coupling", "residual", "model_sum", "a_sum", "lba_sum", "uba_sum", "gap", "viol",
-           "c_sum", "az_sum", "posed")
+           "c_sum", "az_sum", "az_scale", "posed", "magnitude")
 
 
 class StepBlock(NamedTuple):
@@ -116,7 +121,12 @@ class UnrolledSteps:
             seg = {name: o[int(a):int(b)] for name, (a, b) in part.items()}
             a, lba, uba_raw = seg["a"], seg["lba"], seg["uba"]
             uba = ca.fmax(uba_raw, lba)
-            sums = [ca.sum1(v) for v in (ca.vertcat(seg["A"], seg["g"]), a, lba, uba)]
+            model = ca.vertcat(seg["A"], seg["g"])
+            sums = [ca.sum1(v) for v in (model, a, lba, uba)]
+            # the largest finite magnitude (CasADi's mmax skips a NaN: the sums catch those)
+            magnitude = ca.mmax(ca.vertcat(ca.fabs(model), ca.fabs(a),
+                                           ca.if_else(lba > -ca.inf, ca.fabs(lba), 0),
+                                           ca.if_else(uba < ca.inf, ca.fabs(uba), 0)))
             # a step with bounds the solver rejects (NaN, an infinite bound on the wrong
             # side) fails its checks below; its QP gets trivial bounds instead (the solver
             # raises on those; a NaN in A it solves, to a point the checks reject)
@@ -132,7 +142,7 @@ class UnrolledSteps:
             x_next = plant_flat(ca.vertcat(x, u_next, d[:, j], p))
             out["checks"].append(ca.vertcat(seg["coupling"], seg["residual"], *sums,
                                             ca.mmax(lba - uba_raw), check(a, C, lba, uba),
-                                            posed))
+                                            posed, magnitude))
             for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
                 out[key].append(v)
             x, u = x_next, u_next
@@ -140,6 +150,9 @@ class UnrolledSteps:
         self.fn = ca.Function("rmpc_unrolled", inputs,
                               [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "checks")])
         self.sizes, self.n_rows = sizes, n_rows
+        # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
+        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled
+        self._rounding = 4 * n_var * np.finfo(float).eps
         # zero-copy buffers, bound once: a call writes the inputs and reads the outputs
         self._buf, self._trigger = self.fn.buffer()
         self._in = [np.zeros(self.fn.size_in(i), order="F") for i in range(self.fn.n_in())]
@@ -190,7 +203,8 @@ class UnrolledSteps:
                   & ~np.isnan(ch["lba_sum"]) & ~np.isnan(ch["uba_sum"])
                   & (ch["gap"] <= check_tol) & np.isfinite(ch["c_sum"])
                   & np.isfinite(ch["az_sum"])
-                  & (ch["viol"] <= check_tol - CHECK_MARGIN) & (ch["posed"] == 1))
+                  & (ch["viol"] <= check_tol - CHECK_MARGIN - self._rounding * ch["az_scale"])
+                  & (ch["posed"] == 1) & (ch["magnitude"] < MAGNITUDE_MAX))
         j = int(np.argmin(ok)) if not ok.all() else ok.size
         x_next, u = X[:, :j].T.copy(), U[:, :j].T.copy()
         x_e = np.vstack([np.asarray(x, float)[None], x_next[:-1]])[:j]
@@ -200,7 +214,7 @@ class UnrolledSteps:
 
 
 def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
-    """Return the solution check (a, C, lba, uba) -> (worst row, sum C, sum A C).
+    """Return the solution check (a, C, lba, uba) -> (worst row, sum C, sum A C, max |A||C|).
 
     The controller's check. Compiled (SX, then C) up to ``CHECK_COMPILE_MAX`` entries of A:
     as an MX product it cost more than the rest of the unrolled step's glue together
@@ -211,9 +225,10 @@ def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
     a, C = sym.sym("a", n_rows * n_var), sym.sym("C", n_var)
     lba, uba = sym.sym("lba", n_rows), sym.sym("uba", n_rows)
     az = ca.mtimes(ca.reshape(a, n_rows, n_var), C)
+    A = ca.reshape(a, n_rows, n_var)
     fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
                      [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
-                                 ca.sum1(az))])
+                                 ca.sum1(az), ca.mmax(ca.mtimes(ca.fabs(A), ca.fabs(C))))])
     if small:
         from ccd.compile import compiled
         fn = compiled(fn)

@@ -151,11 +151,18 @@ class Evaluator:
         # the controller's fast path (several steps at once, the same numbers), where it has
         # one; an algebraic state is checked at every sample, so step by step
         fast = getattr(ctrl, "run_steps", None) if self._Z is None else None
-        k = 0
+        k, retry_at, wait = 0, 0, 1
         while k < n:
             block = None
-            if fast is not None:
+            if fast is not None and k >= retry_at:
                 block, state = fast(k, x, u_prev, self._previews, self.D, p, state)
+                # a declined step k (the controller's step takes it): the fast path is tried
+                # again after 1, 2, 4, ... steps while it keeps declining (a plant whose
+                # decomposition moves at every step), at once after it took steps
+                if block is not None and not block.size:
+                    retry_at, wait = k + wait, 2 * wait
+                elif block is not None:
+                    wait = 1
             if block is None or not block.size:  # one step by the controller's step
                 out, state = ctrl.step(k, x, u_prev, self._previews[k], p, state)
                 if not out.feasible:
