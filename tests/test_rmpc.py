@@ -475,7 +475,8 @@ def test_a_declined_fast_path_is_tried_again_later_and_later():
     assert a.feasible and _same_evaluation(a, b)
     declined = [k for k, size in calls if size == 0]
     assert len(declined) >= 3 and len(calls) <= 8, calls  # not one chunk per step
-    assert all(b - a >= 2 ** i for i, (a, b) in enumerate(zip(declined, declined[1:])))
+    gaps = np.diff(declined)
+    assert all(gap >= 2 ** i for i, gap in enumerate(gaps))
 
 
 def test_a_subclass_step_is_not_bypassed(dual_tank):
@@ -499,6 +500,7 @@ def test_a_row_that_overflows_is_reported_not_raised():
     """A path row at -inf with finite derivatives puts both tightened bounds at +inf: an
     infeasible step with its reason, not DAQP's ill-posed error."""
     import casadi as ca
+
     from ccd.methods.evaluation import Evaluator
     from ccd.methods.rccd import RCCDOptions
     n = 20
