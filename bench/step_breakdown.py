@@ -95,7 +95,7 @@ def main() -> dict:
                            0.0)
     fused = mpc._fused[n_c]
     fused(x, u, preview, p, dec, 10, -1, mpc.rows.lb, mpc.rows.ub)
-    us["fused_call_compiled"] = per_call_us(fused._call.trigger)
+    us["fused_call_compiled"] = per_call_us(fused.call.trigger)
     us["fused_call_with_packing"] = per_call_us(
         lambda: fused(x, u, preview, p, dec, 10, -1, mpc.rows.lb, mpc.rows.ub))
     # the QP as the mission solves it (a fresh instance, then this step's QP again)

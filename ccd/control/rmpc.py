@@ -246,8 +246,9 @@ class RobustMPC:
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
         # NaN rows (inf bounds are inactive rows: a sum is NaN only with a NaN), or a bound at
         # the wrong infinity (a row that overflowed)
-        if (np.isnan(A.sum()) or np.isnan(lba.sum()) or np.isnan(uba.sum())
-                or np.any(lba == np.inf) or np.any(uba == -np.inf)):
+        lb_sum, ub_sum = lba.sum(), uba.sum()  # +inf (-inf) only with an entry there
+        if (np.isnan(A.sum()) or np.isnan(lb_sum) or np.isnan(ub_sum) or lb_sum == np.inf
+                or ub_sum == -np.inf):
             return fail("the robust rows are not finite at this point", K, n_controllable=n_c)
         if np.max(gap) > opt.check_tol:
             return fail(self._empty_band(gap), K, n_controllable=n_c)

@@ -42,18 +42,14 @@ CHUNK_STEPS = 10
 # that bound of check_tol is left to the step-by-step check (range units; the absolute part
 # covers the subtraction from the bounds, far below any tolerance a user sets).
 CHECK_MARGIN = 1e-12
-# Largest magnitude of the model's, the rows' and the bounds' entries accepted here: below it no
-# sum of them (up to 1e10 entries) can overflow in any order, so numpy's sums, which the
-# step-by-step path checks, are finite exactly when these are.
-MAGNITUDE_MAX = 1e290
 # Largest row matrix (entries) whose solution check is compiled to C: its compile time grows
 # with it (0.7 s at the dual tank's 2000 entries, 7.7 s at 18000, 75 s at 72000: measured),
 # past this it is evaluated by CasADi's virtual machine instead.
 CHECK_COMPILE_MAX = 5000
 
 # rows of the per-step checks output
-_CHECKS = ("coupling", "residual", "model_sum", "a_sum", "lba_sum", "uba_sum", "gap", "viol",
-           "c_sum", "az_sum", "az_scale", "posed", "magnitude")
+_CHECKS = ("coupling", "residual", "model_ok", "a_ok", "gap", "posed", "viol", "c_sum", "az_sum",
+           "az_scale")
 
 
 class StepBlock(NamedTuple):
@@ -107,11 +103,12 @@ class UnrolledSteps:
         p, T, Ti = ca.MX.sym("p", n_p), ca.MX.sym("T", n, n), ca.MX.sym("T_inv", n, n)
         row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
         constants = [ca.DM(np.ravel(c, order="F")) for c in fused.constants]
+        zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
+        small = compile and n_rows * n_var <= CHECK_COMPILE_MAX
+        self.check = check = _check_function(n_rows, n_var, small)
         offsets = np.concatenate([[0], np.cumsum(fused.out_sizes)]).astype(int)
         part = dict(zip(fused.out_names, zip(offsets[:-1], offsets[1:], strict=True),
                         strict=True))
-        zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
-        self.check = check = _check_function(n_rows, n_var, compile)
         out = {k: [] for k in ("x", "u", "c", "K", "checks")}
         x, u = x0, u0
         for j in range(L):
@@ -119,30 +116,15 @@ class UnrolledSteps:
                                 ca.vec(Ti), n_active[j], terminal[j], row_lb, row_ub,
                                 *constants))
             seg = {name: o[int(a):int(b)] for name, (a, b) in part.items()}
-            a, lba, uba_raw = seg["a"], seg["lba"], seg["uba"]
-            uba = ca.fmax(uba_raw, lba)
-            model = ca.vertcat(seg["A"], seg["g"])
-            sums = [ca.sum1(v) for v in (model, a, lba, uba)]
-            # the largest finite magnitude (CasADi's mmax skips a NaN: the sums catch those)
-            magnitude = ca.mmax(ca.vertcat(ca.fabs(model), ca.fabs(a),
-                                           ca.if_else(lba > -ca.inf, ca.fabs(lba), 0),
-                                           ca.if_else(uba < ca.inf, ca.fabs(uba), 0)))
-            # a step with bounds the solver rejects (NaN, an infinite bound on the wrong
-            # side) fails its checks below; its QP gets trivial bounds instead (the solver
-            # raises on those; a NaN in A it solves, to a point the checks reject)
-            # (s <= inf: false for a NaN only; CasADi simplifies s == s to true)
-            posed = ((sums[2] <= ca.inf) * (sums[3] <= ca.inf)
-                     * (ca.mmax(lba) < ca.inf) * (ca.mmin(uba) > -ca.inf))
-            C = qp_fn(h=H, g=zeros_v, a=ca.reshape(a, n_rows, n_var),
-                      lba=ca.if_else(posed, lba, -1), uba=ca.if_else(posed, uba, 1),
+            lba, uba, before = _before_qp(seg)
+            a = seg["a"]
+            C = qp_fn(h=H, g=zeros_v, a=ca.reshape(a, n_rows, n_var), lba=lba, uba=uba,
                       lbx=-ca.inf, ubx=ca.inf, x0=zeros_v, lam_x0=zeros_v,
                       lam_a0=zeros_r)["x"]
             c0 = C[:m]
             u_next = u + c0
             x_next = plant_flat(ca.vertcat(x, u_next, d[:, j], p))
-            out["checks"].append(ca.vertcat(seg["coupling"], seg["residual"], *sums,
-                                            ca.mmax(lba - uba_raw), check(a, C, lba, uba),
-                                            posed, magnitude))
+            out["checks"].append(ca.vertcat(before, check(a, C, lba, uba)))
             for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
                 out[key].append(v)
             x, u = x_next, u_next
@@ -199,18 +181,42 @@ class UnrolledSteps:
         ch = dict(zip(_CHECKS, checks, strict=True))
         with np.errstate(invalid="ignore"):
             ok = ((ch["coupling"] <= RANK_TOL) & (ch["residual"] <= RICCATI_TOL)
-                  & np.isfinite(ch["model_sum"]) & np.isfinite(ch["a_sum"])
-                  & ~np.isnan(ch["lba_sum"]) & ~np.isnan(ch["uba_sum"])
+                  & (ch["model_ok"] == 1) & (ch["a_ok"] == 1) & (ch["posed"] == 1)
                   & (ch["gap"] <= check_tol) & np.isfinite(ch["c_sum"])
                   & np.isfinite(ch["az_sum"])
-                  & (ch["viol"] <= check_tol - CHECK_MARGIN - self._rounding * ch["az_scale"])
-                  & (ch["posed"] == 1) & (ch["magnitude"] < MAGNITUDE_MAX))
+                  & (ch["viol"] <= check_tol - CHECK_MARGIN - self._rounding * ch["az_scale"]))
         j = int(np.argmin(ok)) if not ok.all() else ok.size
         x_next, u = X[:, :j].T.copy(), U[:, :j].T.copy()
         x_e = np.vstack([np.asarray(x, float)[None], x_next[:-1]])[:j]
         u_e = np.vstack([np.asarray(u_prev, float)[None], u[:-1]])[:j]
         K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
         return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e)
+
+
+def _before_qp(seg: dict) -> tuple:
+    """Return the QP's bounds and the checks before it, from the fused call's outputs (MX).
+
+    ``uba`` is max(uba, lba) as in the step-by-step path. The checks: the decomposition's
+    coupling and Riccati residual; whether the model (A, g) and the rows are finite, and small
+    enough that no sum of them overflows in any order (a squared norm below infinity: entries
+    under 1e154, so numpy's sums, which the step-by-step path checks, are finite exactly when
+    these are); the empty band's gap; whether the QP is posed (no NaN bound and none at the
+    wrong infinity: DAQP raises on those, so such a step's QP gets trivial bounds and the
+    step fails its checks) with its finite bounds as small. (s <= inf is false for a NaN
+    only; CasADi simplifies s == s to true, and its max skips a NaN. Dot products and sums of
+    the short bound vectors: MX's sum of a long vector is a matrix product.)
+    """
+    lba, uba_raw = seg["lba"], seg["uba"]
+    uba = ca.fmax(uba_raw, lba)
+    model = ca.vertcat(seg["A"], seg["g"])
+    finite_lb = ca.if_else(lba > -ca.inf, lba, 0)
+    finite_ub = ca.if_else(uba < ca.inf, uba, 0)
+    posed = ((ca.sum1(lba) <= ca.inf) * (ca.sum1(uba) <= ca.inf) * (ca.mmax(lba) < ca.inf)
+             * (ca.mmin(uba) > -ca.inf) * (ca.dot(finite_lb, finite_lb) < ca.inf)
+             * (ca.dot(finite_ub, finite_ub) < ca.inf))
+    before = ca.vertcat(seg["coupling"], seg["residual"], ca.dot(model, model) < ca.inf,
+                        ca.dot(seg["a"], seg["a"]) < ca.inf, ca.mmax(lba - uba_raw), posed)
+    return ca.if_else(posed, lba, -1), ca.if_else(posed, uba, 1), before
 
 
 def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
@@ -220,19 +226,20 @@ def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
     as an MX product it cost more than the rest of the unrolled step's glue together
     (docs/performance.md); past that, compiling it would take longer than it saves.
     """
-    small = compile and n_rows * n_var <= CHECK_COMPILE_MAX
-    sym = ca.SX if small else ca.MX
+    sym = ca.SX if compile else ca.MX
     a, C = sym.sym("a", n_rows * n_var), sym.sym("C", n_var)
     lba, uba = sym.sym("lba", n_rows), sym.sym("uba", n_rows)
-    az = ca.mtimes(ca.reshape(a, n_rows, n_var), C)
     A = ca.reshape(a, n_rows, n_var)
+    az = ca.mtimes(A, C)
     fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
                      [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
                                  ca.sum1(az), ca.mmax(ca.mtimes(ca.fabs(A), ca.fabs(C))))])
-    if small:
-        from ccd.compile import compiled
-        fn = compiled(fn)
-    return fn
+    return _compiled(fn) if compile else fn
+
+
+def _compiled(fn: ca.Function) -> ca.Function:
+    from ccd.compile import compiled
+    return compiled(fn)
 
 
 def unrollable(fused: FusedStep) -> bool:
