@@ -144,30 +144,30 @@ def rmpc(out: dict) -> None:
     # same evaluation step by step, alternately
     stepwise = Evaluator(problem, RCCDOptions.of())
     stepwise.controller._unrollable = False
-    times = {"unrolled": [], "stepwise": []}
-    for _ in range(9):
-        for key, e in (("unrolled", ev), ("stepwise", stepwise)):
-            t0 = time.perf_counter()
-            e.evaluate(FEASIBLE)
-            times[key].append(time.perf_counter() - t0)
-    out["inner_eval_s"] = statistics.median(times["unrolled"])
-    out["inner_eval_stepwise_s"] = statistics.median(times["stepwise"])
+    times = alternating({"unrolled": ev, "stepwise": stepwise}, FEASIBLE)
+    out["inner_eval_s"], out["inner_eval_stepwise_s"] = times["unrolled"], times["stepwise"]
     out["inner_eval_unrolled_over_stepwise"] = (out["inner_eval_s"]
                                                 / out["inner_eval_stepwise_s"])
     # horizon against mission tube on one design feasible for both (a whole mission each)
     both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     mission = Evaluator(problem, RCCDOptions.of(tube="mission"))
     assert ev.evaluate(both).feasible and mission.evaluate(both).feasible  # noqa: S101
-    times = {"horizon": [], "mission": []}
-    for _ in range(9):  # alternating, so that the machine's moods fall on both alike
-        for key, e in (("horizon", ev), ("mission", mission)):
-            t0 = time.perf_counter()
-            e.evaluate(both)
-            times[key].append(time.perf_counter() - t0)
-    out["inner_eval_horizon_s"] = statistics.median(times["horizon"])
-    out["inner_eval_mission_s"] = statistics.median(times["mission"])
+    times = alternating({"horizon": ev, "mission": mission}, both)
+    out["inner_eval_horizon_s"], out["inner_eval_mission_s"] = times["horizon"], times["mission"]
     out["inner_eval_mission_over_horizon"] = (out["inner_eval_mission_s"]
                                               / out["inner_eval_horizon_s"])
+
+
+def alternating(evaluators: dict, z: np.ndarray, rounds: int = 9) -> dict:
+    """Median seconds of one evaluation of z by each evaluator, run in turn (so that the
+    machine's moods fall on all alike)."""
+    times = {key: [] for key in evaluators}
+    for _ in range(rounds):
+        for key, ev in evaluators.items():
+            t0 = time.perf_counter()
+            ev.evaluate(z)
+            times[key].append(time.perf_counter() - t0)
+    return {key: statistics.median(v) for key, v in times.items()}
 
 
 @section
