@@ -203,15 +203,17 @@ def _before_qp(seg: dict) -> tuple:
     these are); the empty band's gap; whether the QP is posed (no NaN bound and none at the
     wrong infinity: DAQP raises on those, so such a step's QP gets trivial bounds and the
     step fails its checks) with its finite bounds as small. (s <= inf is false for a NaN
-    only; CasADi simplifies s == s to true, and its max skips a NaN. Dot products and sums of
-    the short bound vectors: MX's sum of a long vector is a matrix product.)
+    only; CasADi simplifies s == s to true, and its max skips a NaN. Dot products, not MX's
+    sums: those are matrix products.)
     """
     lba, uba_raw = seg["lba"], seg["uba"]
     uba = ca.fmax(uba_raw, lba)
     model = ca.vertcat(seg["A"], seg["g"])
     finite_lb = ca.if_else(lba > -ca.inf, lba, 0)
     finite_ub = ca.if_else(uba < ca.inf, uba, 0)
-    posed = ((ca.sum1(lba) <= ca.inf) * (ca.sum1(uba) <= ca.inf) * (ca.mmax(lba) < ca.inf)
+    ones = ca.DM.ones(lba.numel())  # a sum as a dot product: one loop, not a matrix product
+    posed = ((ca.dot(ones, lba) <= ca.inf) * (ca.dot(ones, uba) <= ca.inf)
+             * (ca.mmax(lba) < ca.inf)
              * (ca.mmin(uba) > -ca.inf) * (ca.dot(finite_lb, finite_lb) < ca.inf)
              * (ca.dot(finite_ub, finite_ub) < ca.inf))
     before = ca.vertcat(seg["coupling"], seg["residual"], ca.dot(model, model) < ca.inf,
