@@ -158,6 +158,52 @@ def rmpc(out: dict) -> None:
                                               / out["inner_eval_horizon_s"])
 
 
+@section
+def unrolled_search(out: dict) -> None:
+    """The unrolled evaluation on designs an rCCD search visits (feasible and not), against
+    step by step, and the chunk length (steps per unrolled call), alternately."""
+    import ccd.control.unrolled as unrolled
+    from ccd.methods import blackbox
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    problem = ccd.problems.get("dual_tank")
+    points, record = [], blackbox.BlockEvaluator.record
+
+    def keep(self, z, *args, **kw):
+        points.append(z)
+        return record(self, z, *args, **kw)
+    blackbox.BlockEvaluator.record = keep
+    try:  # the designs of a 1000-evaluation rCCD from the OL design, in one process
+        ol = ccd.solve(problem, method="olccd")
+        ccd.solve(problem, method="rccd", start=ol, workers=1, progress=False)
+    finally:
+        blackbox.BlockEvaluator.record = record
+    sample = points[::4]
+    default, evaluators = unrolled.CHUNK_STEPS, {}
+    for steps in (5, 10, 20):
+        unrolled.CHUNK_STEPS = steps
+        evaluators[steps] = Evaluator(problem, RCCDOptions.of())
+        for z in sample[:10]:
+            evaluators[steps].evaluate(z)
+    evaluators["stepwise"] = Evaluator(problem, RCCDOptions.of())
+    evaluators["stepwise"].controller._unrollable = False
+    times = {key: [] for key in evaluators}
+    try:
+        for _ in range(3):
+            for key, ev in evaluators.items():
+                unrolled.CHUNK_STEPS = key if key != "stepwise" else default
+                t0 = time.perf_counter()
+                for z in sample:
+                    ev.evaluate(z)
+                times[key].append((time.perf_counter() - t0) / len(sample))
+    finally:
+        unrolled.CHUNK_STEPS = default
+    out["search_designs"] = len(sample)
+    out["search_eval_stepwise_s"] = statistics.median(times["stepwise"])
+    for steps in (5, 10, 20):
+        out[f"search_eval_chunk_{steps}_s"] = statistics.median(times[steps])
+
+
 def alternating(evaluators: dict, z: np.ndarray, rounds: int = 9) -> dict:
     """Median seconds of one evaluation of z by each evaluator, run in turn (so that the
     machine's moods fall on all alike)."""

@@ -41,7 +41,7 @@ from ccd.control.tube import (
     propagate,
     tube_terms,
 )
-from ccd.control.unrolled import StepBlock, UnrolledSteps, unrollable
+from ccd.control.unrolled import StepBlock, UnrolledSteps
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
 from ccd.linalg import Decomposition
 from ccd.model.plant import Packed, SampledPlant, linearize
@@ -312,16 +312,13 @@ class RobustMPC:
         if (not (self._unrollable and self._fusable) or dec is None or not dec.n_controllable
                 or type(self).step is not RobustMPC.step):  # a subclass's step is its own
             return None, state
-        fused = self._fused_fn(dec.n_controllable)
-        if not unrollable(fused):
-            return None, state
         fn = self._unrolled.get(dec.n_controllable)
-        if fn is None:
+        if fn is None:  # (the fused step has no tube or cost outputs here: see _unrollable)
             pr, qp = self.problem, self.qp
-            fn = UnrolledSteps(fused, conic_function(qp.n_var, qp.n_rows, self.options.solver,
-                                                     self.options.check_tol),
-                               qp.H, self.F_step.fn, (pr.n_x, pr.n_u, pr.n_d, pr.n_p, self.N),
-                               self.compile)
+            qp_fn = conic_function(qp.n_var, qp.n_rows, self.options.solver,
+                                   self.options.check_tol)
+            fn = UnrolledSteps(self._fused_fn(dec.n_controllable), qp_fn, qp.H, self.F_step.fn,
+                               (pr.n_x, pr.n_u, pr.n_d, pr.n_p, self.N), self.compile)
             self._unrolled[dec.n_controllable] = fn
         return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
                       self.options.check_tol), state
@@ -365,7 +362,6 @@ class RobustMPC:
         """Linearisations along the plan (``ccd.control.rows.plan_linearizations``)."""
         return plan_linearizations(self.problem, self.lin, self.F_step, self.N, k, x, u_prev,
                                    preview, p, plan)
-
 
     def row_maps(self, lin, K, preview, x_e, u_e, d_e):
         """Every row as ``z = Zc C + z0 + Zw W + Ze e + Zu e_u`` (numpy); for inspection."""

@@ -16,7 +16,8 @@ decomposition, or reports the infeasibility, exactly as if no step had been unro
 accepted steps are the step-by-step path's numbers bit for bit (the same compiled functions
 on the same inputs; tests/test_rmpc.py), the only difference being the solution check's
 A C, computed here in another summation order: a step is accepted here only with a margin
-(``CHECK_MARGIN``) below the tolerance, and a step inside that margin goes step by step.
+below the tolerance (``CHECK_MARGIN`` plus a bound on that rounding), and a step inside that
+margin goes step by step.
 """
 
 from __future__ import annotations
@@ -26,10 +27,11 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from ccd.compile import compiled
 from ccd.control.fused import FusedStep
 from ccd.control.gain import RANK_TOL, RICCATI_TOL
 
-__all__ = ["UnrolledSteps", "StepBlock", "unrollable", "CHUNK_STEPS", "CHECK_MARGIN"]
+__all__ = ["UnrolledSteps", "StepBlock", "CHUNK_STEPS", "CHECK_MARGIN"]
 
 # Steps per call. A chunk runs to its end even when a step inside it fails (the steps after
 # it are discarded), so a longer chunk wastes more on a mission that stops early; a shorter
@@ -131,7 +133,7 @@ class UnrolledSteps:
         inputs = [x0, u0, preview, d, n_active, terminal, p, T, Ti, row_lb, row_ub]
         self.fn = ca.Function("rmpc_unrolled", inputs,
                               [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "checks")])
-        self.sizes, self.n_rows = sizes, n_rows
+        self.sizes = sizes
         # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
         # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled
         self._rounding = 4 * n_var * np.finfo(float).eps
@@ -236,14 +238,4 @@ def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
     fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
                      [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
                                  ca.sum1(az), ca.mmax(ca.mtimes(ca.fabs(A), ca.fabs(C))))])
-    return _compiled(fn) if compile else fn
-
-
-def _compiled(fn: ca.Function) -> ca.Function:
-    from ccd.compile import compiled
-    return compiled(fn)
-
-
-def unrollable(fused: FusedStep) -> bool:
-    """Whether a fused step's outputs are those :class:`UnrolledSteps` reads."""
-    return not ({"Ze", "H"} & set(fused.out_names))
+    return compiled(fn) if compile else fn
