@@ -3,10 +3,13 @@
 CasADi's SX virtual machine spends about 15 ns per instruction; the inner loop's linearisation
 (21k instructions) and robust-QP rows (32k) run every mission step. Generated C code, compiled
 once and loaded with ``casadi.external``, runs them several times faster
-(bench/run.py: ``rmpc_step_qp_s`` with and without). The shared library is cached under
-``$CCD_CACHE`` (default ``~/.cache/ccd``) by a hash of the function's serialisation, written
-under a temporary name and renamed, so parallel workers and later runs reuse it. Without a C
-compiler the function is returned as it is, with a warning in the log.
+(bench/run.py: ``rmpc_step_qp_s`` with and without). Before code generation an SX function's
+common subexpressions are merged (:func:`merged`: the same operations on the same operands,
+so the same bits; the robust MPC's fused step has a quarter fewer instructions). The shared
+library is cached under ``$CCD_CACHE`` (default ``~/.cache/ccd``) by a hash of the function's
+serialisation and of this recipe (``RECIPE``), written under a temporary name and renamed, so
+parallel workers and later runs reuse it. Without a C compiler the function is returned as it
+is, with a warning in the log.
 
 Whether to compile is an option (the robust MPC's ``compile``). ``CCD_COMPILE=0`` only sets
 its default (None: compile when a compiler is found); an explicit ``compile=True`` is obeyed,
@@ -28,7 +31,11 @@ import casadi as ca
 
 log = logging.getLogger("ccd")
 
-__all__ = ["compiled", "compiler_available", "default_compile"]
+__all__ = ["compiled", "compiler_available", "default_compile", "merged"]
+
+# How a function becomes a shared library (part of the cache key: a library built by an
+# earlier recipe is not reused): common subexpressions merged, gcc -O1 (docs/performance.md).
+RECIPE = b"cse;-O1"
 
 
 def default_compile() -> bool:
@@ -62,12 +69,12 @@ def compiled(fn: ca.Function) -> ca.Function:
     Returns
     -------
     casadi.Function
-        Same inputs and outputs as ``fn``.
+        Same inputs and outputs as ``fn`` (``merged(fn)`` where it cannot be compiled).
     """
     cc = compiler_available()
     if cc is None:
-        return fn
-    key = hashlib.sha256(fn.serialize().encode()).hexdigest()[:20]
+        return merged(fn)
+    key = hashlib.sha256(RECIPE + fn.serialize().encode()).hexdigest()[:20]
     name = f"{fn.name()}_{key}"
     try:
         cache = _cache_dir()
@@ -76,7 +83,7 @@ def compiled(fn: ca.Function) -> ca.Function:
             cache.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=cache) as tmp:
                 cg = ca.CodeGenerator(f"{name}.c")
-                cg.add(fn)
+                cg.add(merged(fn))
                 cg.generate(tmp + os.sep)
                 out = Path(tmp) / f"{name}.so"
                 subprocess.run([cc, "-O1", "-shared", "-fPIC", str(Path(tmp) / f"{name}.c"),
@@ -86,4 +93,19 @@ def compiled(fn: ca.Function) -> ca.Function:
         return ca.external(fn.name(), str(so))
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         log.warning("could not compile %s (%s); using CasADi's virtual machine", fn.name(), exc)
+        return merged(fn)
+
+
+def merged(fn: ca.Function) -> ca.Function:
+    """Return an SX function with its common subexpressions merged (others unchanged).
+
+    CasADi's ``cse``: nodes with the same operation on the same operands become one, so every
+    output is computed by the same floating-point operations in the same order (the same
+    bits; tests/test_compile.py checks it on random inputs) with fewer instructions: 75.8k
+    against 57.5k on the dual tank's fused robust-MPC step, 36.4k against 13.8k on its rows.
+    """
+    if not fn.is_a("SXFunction"):
         return fn
+    sx_in = fn.sx_in()
+    return ca.Function(fn.name(), sx_in, fn.call(sx_in), fn.name_in(), fn.name_out(),
+                       {"cse": True})

@@ -111,7 +111,21 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
     monkeypatch.setenv("CC", "/nonexistent/cc")
     monkeypatch.setenv("CCD_CACHE", str(tmp_path / "other"))
     monkeypatch.setattr("shutil.which", lambda name: "/nonexistent/cc")
-    assert compiled(maps["F"]) is maps["F"]  # a broken compiler: the VM function, a warning
+    vm = compiled(maps["F"])  # a broken compiler: the VM function (merged), a warning
+    assert vm.is_a("SXFunction") and np.array_equal(np.array(vm(*args)),
+                                                   np.array(maps["F"](*args)))
+
+
+@given(dual_tank_points(ccd.problems.get("dual_tank")))
+def test_merged_subexpressions_give_the_same_bits(maps, point):
+    """ccd.compile.merged (CasADi's cse, applied before code generation and on the VM path):
+    fewer instructions, the same bits as the function it came from, on the linearisation."""
+    from ccd.compile import merged
+    fn = maps["lin"]
+    fast = merged(fn)
+    assert fast.n_instructions() < fn.n_instructions()
+    for got, want in zip(fast(*point), fn(*point), strict=True):
+        assert np.array_equal(np.array(got), np.array(want), equal_nan=True)
 
 
 @given(dual_tank_points(ccd.problems.get("dual_tank")))

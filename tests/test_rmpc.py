@@ -518,3 +518,20 @@ def test_a_row_that_overflows_is_reported_not_raised():
     assert ev.evaluate(np.array([1.0, 1.0, 0.4])).feasible
     out = ev.evaluate(np.array([750.0, 1.0, 0.4]))  # exp(750) overflows
     assert out.k_fail == 0 and "not finite" in out.reason
+
+
+def test_fused_step_merged_gives_the_same_bits(dual_tank, monkeypatch):
+    """The fused step with its common subexpressions merged (ccd.compile.merged, on every
+    compiled and VM function) against the same function unmerged: a quarter fewer
+    instructions, the same bits on random inputs over six orders of magnitude."""
+    import ccd.compile
+    from ccd.control.rmpc import RMPCOptions, RobustMPC
+    mpc = RobustMPC(dual_tank, RMPCOptions(compile=False, tube="mission"))
+    fast = mpc._fused_fn(4).call.fn
+    monkeypatch.setattr(ccd.compile, "merged", lambda fn: fn)
+    plain = RobustMPC(dual_tank, RMPCOptions(compile=False, tube="mission"))._fused_fn(4).call.fn
+    assert fast.n_instructions() < 0.8 * plain.n_instructions()
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        z = rng.normal(size=plain.size_in(0)) * 10.0 ** rng.uniform(-3, 3)
+        assert np.array_equal(np.array(fast(z)), np.array(plain(z)), equal_nan=True)

@@ -72,7 +72,8 @@ def flat_function(fn: ca.Function, name: str, compile: bool = False,
 
     Inputs and outputs are concatenated column-major in ``fn``'s order. ``expand`` turns an
     MX function into SX (cheap per instruction); ``compile`` compiles it to C
-    (``ccd.compile``).
+    (``ccd.compile``). An SX function's common subexpressions are merged either way
+    (``ccd.compile.merged``: the same bits, fewer instructions).
     """
     sym = ca.SX if fn.is_a("SXFunction") else ca.MX
     z = sym.sym("z", sum(fn.numel_in(i) for i in range(fn.n_in())))
@@ -86,10 +87,8 @@ def flat_function(fn: ca.Function, name: str, compile: bool = False,
     flat = ca.Function(name, [z], [ca.vertcat(*(ca.vec(ca.densify(o)) for o in outs))])
     if expand and not flat.is_a("SXFunction"):
         flat = flat.expand()
-    if compile:
-        from ccd.compile import compiled
-        flat = compiled(flat)
-    return flat
+    from ccd.compile import compiled, merged
+    return compiled(flat) if compile else merged(flat)
 
 
 class Packed:
