@@ -230,3 +230,22 @@ def test_trajectory_linearisation_with_a_terminal_row_far_from_the_end():
     lb, ub = decision_bounds(pr)
     out = ev.evaluate((lb + ub) / 2)
     assert out.k_fail == pr.n_steps, out.reason
+
+
+def test_path_rows_checked_over_the_run_as_step_by_step():
+    """The evaluator's path-row check over a whole run (one mapped call through buffers)
+    names the first step and row a step-by-step check of the path function finds, with
+    its graded amount; a run inside the rows passes."""
+    import tests.certify_plants as cp
+    from ccd.methods.evaluation import PATH_TOL, Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    pr = cp.make(path=cp.rating, path_names=("rating",))
+    ev = Evaluator(pr, RCCDOptions.of())
+    n, p = pr.n_steps, np.array([1.0])
+    X = np.full((n + 1, 2), 1.0)
+    U = np.linspace(0.0, 1.5, n)[:, None]  # the draw u + u^2 / 2 passes P = 1 kW on the way
+    draw = [float(p[0] - (u + 0.5 * u ** 2)) for u in U[:, 0]]  # the row h >= 0, per step
+    k = next(j for j, h in enumerate(draw) if -h / ev._h_scale[0] > PATH_TOL)
+    got_k, v, reason = ev._path_violation(X, U, p)
+    assert got_k == k and v == -draw[k] / ev._h_scale[0] and "rating" in reason
+    assert ev._path_violation(X, U * 0.2, p) is None

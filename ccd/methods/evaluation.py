@@ -21,6 +21,7 @@ from ccd.control.protocol import CONTROLLERS
 from ccd.control.rmpc import resolve_compile
 from ccd.control.scaling import signal_ranges
 from ccd.model.cost import Costs
+from ccd.model.calls import MappedCall
 from ccd.model.plant import Packed, SampledPlant
 from ccd.model.problem import Problem
 
@@ -101,7 +102,7 @@ class Evaluator:
             from ccd.control.scaling import signal_ranges as _ranges
             from ccd.model.plant import path_bounds, path_labels
             self._path = self.plant.path
-            self._path_map = self.plant.path.map(problem.n_steps)
+            self._path_map = MappedCall(self.plant.path.map(problem.n_steps))
             self._h_lb, self._h_ub = path_bounds(problem)
             u_range = _ranges(problem.lb("inputs"), problem.ub("inputs"))
             self._h_scale = np.concatenate([  # as ccd.control.rows scales them
@@ -134,8 +135,7 @@ class Evaluator:
         """
         pr, ctrl = self.problem, self.controller
         p, x0, u0 = self.split(z)
-        obj = float(pr.objective(ca.DM(p), ca.DM(x0)))
-        dobj = float(pr.design_objective(ca.DM(p), ca.DM(x0)))
+        obj, dobj = (float(v) for v in pr.objectives(ca.DM(p), ca.DM(x0)))
         n = pr.n_steps
         x, u_prev = x0.copy(), u0.copy()
         state = ctrl.initial_state(x0, u0, p)
@@ -225,9 +225,7 @@ class Evaluator:
         Checked once over the whole run (one mapped call); the first violating step is where
         the run counts as failed, as if it had been checked step by step.
         """
-        n = self.problem.n_steps
-        P = np.repeat(np.asarray(p, float).reshape(-1, 1), n, axis=1)
-        h = np.array(self._path_map(X[:-1].T, U.T, self.D.T, P)).T          # (n, rows)
+        h = self._path_map(X[:-1], U, self.D, p[None, :])[0]               # (n, rows)
         over = np.maximum(self._h_lb - h, h - self._h_ub) / self._h_scale
         over = np.where(np.isfinite(h), over, np.inf)
         worst = np.max(over, axis=1)

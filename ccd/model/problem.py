@@ -336,10 +336,14 @@ class Problem:
         That is J_design plus the weighted tie-break (if any); the trajectory terms are added
         by each method along its run.
         """
+        return self.objectives(p, x0)[1]
+
+    def objectives(self, p: Any, x0: Any) -> tuple[Any, Any]:
+        """Return (J_design, :meth:`design_objective`) from one evaluation of the objective."""
         obj = self.objective(p, x0)
         if self.tie_break is not None and self.tie_break_weight > 0:
-            obj = obj + self.tie_break_weight * self.tie_break(p, x0)
-        return obj
+            return obj, obj + self.tie_break_weight * self.tie_break(p, x0)
+        return obj, obj
 
     def replace(self, **changes: Any) -> Problem:
         """Return a copy with some fields changed (validated again)."""
