@@ -20,8 +20,8 @@ from ccd.control.policy import AffineSchedule
 from ccd.control.protocol import CONTROLLERS
 from ccd.control.rmpc import resolve_compile
 from ccd.control.scaling import signal_ranges
-from ccd.model.cost import Costs
 from ccd.model.calls import MappedCall
+from ccd.model.cost import Costs
 from ccd.model.plant import Packed, SampledPlant
 from ccd.model.problem import Problem
 
