@@ -118,15 +118,18 @@ class UnrolledSteps:
                                 ca.vec(Ti), n_active[j], terminal[j], row_lb, row_ub,
                                 *constants))
             seg = {name: o[int(a):int(b)] for name, (a, b) in part.items()}
-            lba, uba, before = _before_qp(seg)
-            a = seg["a"]
-            C = qp_fn(h=H, g=zeros_v, a=ca.reshape(a, n_rows, n_var), lba=lba, uba=uba,
-                      lbx=-ca.inf, ubx=ca.inf, x0=zeros_v, lam_x0=zeros_v,
-                      lam_a0=zeros_r)["x"]
+            # the row matrix once, as the QP takes it (every use reads this one copy)
+            seg["a"] = ca.reshape(seg["a"], n_rows, n_var)
+            lba, uba, before, a_sq = _before_qp(seg)
+            C = qp_fn(h=H, g=zeros_v, a=seg["a"], lba=lba, uba=uba, lbx=-ca.inf, ubx=ca.inf,
+                      x0=zeros_v, lam_x0=zeros_v, lam_a0=zeros_r)["x"]
             c0 = C[:m]
             u_next = u + c0
             x_next = plant_flat(ca.vertcat(x, u_next, d[:, j], p))
-            out["checks"].append(ca.vertcat(before, check(a, C, lba, uba)))
+            # a bound on every row's sum |A_ij C_j| (Cauchy-Schwarz: ||A_i|| ||C|| <= ||A||_F
+            # ||C||), for the rounding margin of the solution check
+            scale = ca.sqrt(a_sq * ca.dot(C, C))
+            out["checks"].append(ca.vertcat(before, check(seg["a"], C, lba, uba), scale))
             for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
                 out[key].append(v)
             x, u = x_next, u_next
@@ -135,7 +138,8 @@ class UnrolledSteps:
                               [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "checks")])
         self.sizes = sizes
         # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
-        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled
+        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled,
+        # times a bound on that sum (the checks' az_scale)
         self._rounding = 4 * n_var * np.finfo(float).eps
         # zero-copy buffers, bound once: a call writes the inputs and reads the outputs
         self._buf, self._trigger = self.fn.buffer()
@@ -206,7 +210,7 @@ def _before_qp(seg: dict) -> tuple:
     wrong infinity: DAQP raises on those, so such a step's QP gets trivial bounds and the
     step fails its checks) with its finite bounds as small. (s <= inf is false for a NaN
     only; CasADi simplifies s == s to true, and its max skips a NaN. Dot products, not MX's
-    sums: those are matrix products.)
+    sums: those are matrix products.) Also returned: ||A||_F^2 (``a`` the row matrix).
     """
     lba, uba_raw = seg["lba"], seg["uba"]
     uba = ca.fmax(uba_raw, lba)
@@ -218,24 +222,24 @@ def _before_qp(seg: dict) -> tuple:
              * (ca.mmax(lba) < ca.inf)
              * (ca.mmin(uba) > -ca.inf) * (ca.dot(finite_lb, finite_lb) < ca.inf)
              * (ca.dot(finite_ub, finite_ub) < ca.inf))
+    a_sq = ca.dot(seg["a"], seg["a"])
     before = ca.vertcat(seg["coupling"], seg["residual"], ca.dot(model, model) < ca.inf,
-                        ca.dot(seg["a"], seg["a"]) < ca.inf, ca.mmax(lba - uba_raw), posed)
-    return ca.if_else(posed, lba, -1), ca.if_else(posed, uba, 1), before
+                        a_sq < ca.inf, ca.mmax(lba - uba_raw), posed)
+    return ca.if_else(posed, lba, -1), ca.if_else(posed, uba, 1), before, a_sq
 
 
 def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
-    """Return the solution check (a, C, lba, uba) -> (worst row, sum C, sum A C, max |A||C|).
+    """Return the solution check (A, C, lba, uba) -> (worst row, sum C, sum A C).
 
     The controller's check. Compiled (SX, then C) up to ``CHECK_COMPILE_MAX`` entries of A:
     as an MX product it cost more than the rest of the unrolled step's glue together
     (docs/performance.md); past that, compiling it would take longer than it saves.
     """
     sym = ca.SX if compile else ca.MX
-    a, C = sym.sym("a", n_rows * n_var), sym.sym("C", n_var)
+    A, C = sym.sym("A", n_rows, n_var), sym.sym("C", n_var)
     lba, uba = sym.sym("lba", n_rows), sym.sym("uba", n_rows)
-    A = ca.reshape(a, n_rows, n_var)
     az = ca.mtimes(A, C)
-    fn = ca.Function("rmpc_solution_check", [a, C, lba, uba],
+    fn = ca.Function("rmpc_solution_check", [A, C, lba, uba],
                      [ca.vertcat(ca.mmax(ca.fmax(lba - az, az - uba)), ca.sum1(C),
-                                 ca.sum1(az), ca.mmax(ca.mtimes(ca.fabs(A), ca.fabs(C))))])
+                                 ca.sum1(az))])
     return compiled(fn) if compile else fn
