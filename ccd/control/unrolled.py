@@ -49,9 +49,6 @@ CHECK_MARGIN = 1e-12
 # past this it is evaluated by CasADi's virtual machine instead.
 CHECK_COMPILE_MAX = 5000
 
-# rows of the per-step checks output
-_CHECKS = ("coupling", "residual", "model_ok", "a_ok", "gap", "posed", "viol", "c_sum", "az_sum",
-           "az_scale")
 
 
 class StepBlock(NamedTuple):
@@ -104,6 +101,11 @@ class UnrolledSteps:
         n_active, terminal = ca.MX.sym("n_active", L), ca.MX.sym("terminal_step", L)
         p, T, Ti = ca.MX.sym("p", n_p), ca.MX.sym("T", n, n), ca.MX.sym("T_inv", n, n)
         row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
+        tol = ca.MX.sym("check_tol")
+        # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
+        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled,
+        # times a bound on that sum
+        rounding = 4 * n_var * np.finfo(float).eps
         constants = [ca.DM(np.ravel(c, order="F")) for c in fused.constants]
         zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
         small = compile and n_rows * n_var <= CHECK_COMPILE_MAX
@@ -111,7 +113,7 @@ class UnrolledSteps:
         offsets = np.concatenate([[0], np.cumsum(fused.out_sizes)]).astype(int)
         part = dict(zip(fused.out_names, zip(offsets[:-1], offsets[1:], strict=True),
                         strict=True))
-        out = {k: [] for k in ("x", "u", "c", "K", "checks")}
+        out = {k: [] for k in ("x", "u", "c", "K", "ok")}
         x, u = x0, u0
         for j in range(L):
             o = flat(ca.vertcat(x, u, ca.vec(preview[:, j * nd:(j + 1) * nd]), p, ca.vec(T),
@@ -129,18 +131,15 @@ class UnrolledSteps:
             # a bound on every row's sum |A_ij C_j| (Cauchy-Schwarz: ||A_i|| ||C|| <= ||A||_F
             # ||C||), for the rounding margin of the solution check
             scale = ca.sqrt(a_sq * ca.dot(C, C))
-            out["checks"].append(ca.vertcat(before, check(seg["a"], C, lba, uba), scale))
+            out["ok"].append(_accepted(before, check(seg["a"], C, lba, uba), tol,
+                                       rounding * scale))
             for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
                 out[key].append(v)
             x, u = x_next, u_next
-        inputs = [x0, u0, preview, d, n_active, terminal, p, T, Ti, row_lb, row_ub]
+        inputs = [x0, u0, preview, d, n_active, terminal, p, T, Ti, row_lb, row_ub, tol]
         self.fn = ca.Function("rmpc_unrolled", inputs,
-                              [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "checks")])
+                              [ca.horzcat(*out[k]) for k in ("x", "u", "c", "K", "ok")])
         self.sizes = sizes
-        # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
-        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled,
-        # times a bound on that sum (the checks' az_scale)
-        self._rounding = 4 * n_var * np.finfo(float).eps
         # zero-copy buffers, bound once: a call writes the inputs and reads the outputs
         self._buf, self._trigger = self.fn.buffer()
         self._in = [np.zeros(self.fn.size_in(i), order="F") for i in range(self.fn.n_in())]
@@ -149,6 +148,9 @@ class UnrolledSteps:
             self._buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+        # the previews' input (N, n_d L), column-major, seen as (L, n_d, N): step j's block
+        self._previews = self._in[2].T.reshape(L, nd, N)
+        assert np.shares_memory(self._previews, self._in[2])  # noqa: S101 (a view, not a copy)
 
     def run(self, problem, k: int, x, u_prev, previews, D, p, dec, rows,
             check_tol: float) -> StepBlock:
@@ -174,27 +176,22 @@ class UnrolledSteps:
         and terminal step, the rows past the mission's end padded with any valid values
         (their steps are discarded by the caller).
         """
-        n, m, nd = self.sizes[:3]
-        vx, vu, vprev, vd, vn, vt, vp, vT, vTi, vlb, vub = self._in
+        n, m = self.sizes[:2]
+        vx, vu, _, vd, vn, vt, vp, vT, vTi, vlb, vub, vtol = self._in
         vx[:, 0], vu[:, 0], vp[:, 0] = x, u_prev, p
-        vprev[...] = np.concatenate(previews, axis=1)    # (N, n_d * L): step j's block j
+        self._previews[...] = np.swapaxes(previews, 1, 2)
         vd[...] = np.asarray(d).T
         vn[:, 0], vt[:, 0] = n_active, terminal
         vT[...], vTi[...] = dec.T, dec.T_inv
-        vlb[:, 0], vub[:, 0] = row_lb, row_ub
+        vlb[:, 0], vub[:, 0], vtol[0, 0] = row_lb, row_ub, check_tol
         self._trigger()
-        X, U, Cs, Ks, checks = self._out
-        ch = dict(zip(_CHECKS, checks, strict=True))
-        with np.errstate(invalid="ignore"):
-            ok = ((ch["coupling"] <= RANK_TOL) & (ch["residual"] <= RICCATI_TOL)
-                  & (ch["model_ok"] == 1) & (ch["a_ok"] == 1) & (ch["posed"] == 1)
-                  & (ch["gap"] <= check_tol) & np.isfinite(ch["c_sum"])
-                  & np.isfinite(ch["az_sum"])
-                  & (ch["viol"] <= check_tol - CHECK_MARGIN - self._rounding * ch["az_scale"]))
-        j = int(np.argmin(ok)) if not ok.all() else ok.size
+        X, U, Cs, Ks, ok = self._out
+        failed = np.flatnonzero(ok[0] == 0)
+        j = int(failed[0]) if failed.size else ok.shape[1]
         x_next, u = X[:, :j].T.copy(), U[:, :j].T.copy()
-        x_e = np.vstack([np.asarray(x, float)[None], x_next[:-1]])[:j]
-        u_e = np.vstack([np.asarray(u_prev, float)[None], u[:-1]])[:j]
+        x_e, u_e = np.empty((j, n)), np.empty((j, m))
+        if j:  # each step's linearisation point: the state and the input before it
+            x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:-1], u_prev, u[:-1]
         K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
         return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e)
 
@@ -226,6 +223,20 @@ def _before_qp(seg: dict) -> tuple:
     before = ca.vertcat(seg["coupling"], seg["residual"], ca.dot(model, model) < ca.inf,
                         a_sq < ca.inf, ca.mmax(lba - uba_raw), posed)
     return ca.if_else(posed, lba, -1), ca.if_else(posed, uba, 1), before, a_sq
+
+
+def _accepted(before, after, tol, rounding) -> ca.MX:
+    """Return 1 where the step-by-step path would accept the step as computed here, else 0.
+
+    ``before`` (coupling, residual, model_ok, a_ok, gap, posed) from :func:`_before_qp`,
+    ``after`` (worst row, sum C, sum A C) from the solution check; ``rounding`` the bound on
+    the check's other summation order. (|s| < inf is false for an infinite s and a NaN.)
+    """
+    coupling, residual, model_ok, a_ok, gap, posed = ca.vertsplit(before)
+    viol, c_sum, az_sum = ca.vertsplit(after)
+    return ((coupling <= RANK_TOL) * (residual <= RICCATI_TOL) * model_ok * a_ok * posed
+            * (gap <= tol) * (ca.fabs(c_sum) < ca.inf) * (ca.fabs(az_sum) < ca.inf)
+            * (viol <= tol - CHECK_MARGIN - rounding))
 
 
 def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
