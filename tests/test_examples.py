@@ -24,9 +24,10 @@ def test_new_plant_example_registers_and_solves():
 def test_new_plant_example_runs_olccd_rccd_and_the_mission_tube():
     """The example plant (fixed initial state, one input) through OL CCD, rCCD as in the paper
     and rCCD with the mission tube, each certified on 200 draws inside W."""
-    out = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py"),
-                          "--max-evals", "60"],
-                         capture_output=True, text=True, timeout=300, check=True).stdout
+    run = subprocess.run([sys.executable, str(ROOT / "examples" / "new_plant.py"),
+                          "--max-evals", "60"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]  # the example's traceback, if any
+    out = run.stdout
     assert "J*" in out and "OL CCD: status success" in out
     lines = {line.split(":")[0]: line for line in out.splitlines() if ": status " in line}
     assert set(lines) == {"OL CCD", "rCCD", "rCCD mission"}
