@@ -8,8 +8,8 @@ common subexpressions are merged (:func:`merged`: the same operations on the sam
 so the same bits; the robust MPC's fused step has a quarter fewer instructions). The shared
 library is cached under ``$CCD_CACHE`` (default ``~/.cache/ccd``) by a hash of the function's
 serialisation and of this recipe (``RECIPE``), written under a temporary name and renamed, so
-parallel workers and later runs reuse it. Without a C compiler the function is returned as it
-is, with a warning in the log.
+parallel workers and later runs reuse it. Without a C compiler the function is returned
+merged but not compiled (CasADi's virtual machine runs it), with a warning in the log.
 
 Whether to compile is an option (the robust MPC's ``compile``). ``CCD_COMPILE=0`` only sets
 its default (None: compile when a compiler is found); an explicit ``compile=True`` is obeyed,
@@ -101,7 +101,8 @@ def merged(fn: ca.Function) -> ca.Function:
 
     CasADi's ``cse``: nodes with the same operation on the same operands become one, so every
     output is computed by the same floating-point operations in the same order (the same
-    bits; tests/test_compile.py checks it on random inputs) with fewer instructions: 75.8k
+    bits; tests/test_plant.py and tests/test_rmpc.py check it on random inputs) with fewer
+    instructions: 75.8k
     against 57.5k on the dual tank's fused robust-MPC step, 36.4k against 13.8k on its rows.
     """
     if not fn.is_a("SXFunction"):

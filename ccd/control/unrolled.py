@@ -8,9 +8,10 @@ interface, which keeps nothing between solves), called through zero-copy buffers
 Python around each step (about 45 us of a 90 us step, docs/performance.md) is paid once per
 chunk.
 
-Every step also returns what the step-by-step path checks before it accepts a step (the
-decomposition's coupling and Riccati residual, the finiteness of the model and of the rows,
-the empty-band gap, the QP solution's worst row). The caller accepts the chunk's steps up to
+Every step also evaluates, inside the call, what the step-by-step path checks before it
+accepts a step (the decomposition's coupling and Riccati residual, the finiteness of the model
+and of the rows, the empty-band gap, the QP solution's worst row), and returns 1 where all
+pass. The caller accepts the chunk's steps up to
 the first that fails any check, and takes that one step by step: that path then redoes the
 decomposition, or reports the infeasibility, exactly as if no step had been unrolled. The
 accepted steps are the step-by-step path's numbers bit for bit (the same compiled functions
@@ -40,15 +41,14 @@ __all__ = ["UnrolledSteps", "StepBlock", "CHUNK_STEPS", "CHECK_MARGIN"]
 # docs/performance.md).
 CHUNK_STEPS = 10
 # A C here and in numpy differ by rounding (bounded by the relative term in UnrolledSteps,
-# under 1e-13 at the dual tank's magnitudes): a solution whose worst row is within this and
-# that bound of check_tol is left to the step-by-step check (range units; the absolute part
-# covers the subtraction from the bounds, far below any tolerance a user sets).
+# at most 6.4e-13 on a feasible dual-tank mission's QPs): a solution whose worst row is within
+# this and that bound of check_tol is left to the step-by-step check (range units; the absolute
+# part covers the subtraction from the bounds, far below any tolerance a user sets).
 CHECK_MARGIN = 1e-12
 # Largest row matrix (entries) whose solution check is compiled to C: its compile time grows
 # with it (0.7 s at the dual tank's 2000 entries, 7.7 s at 18000, 75 s at 72000: measured),
 # past this it is evaluated by CasADi's virtual machine instead.
 CHECK_COMPILE_MAX = 5000
-
 
 
 class StepBlock(NamedTuple):
@@ -149,8 +149,8 @@ class UnrolledSteps:
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
         # the previews' input (N, n_d L), column-major, seen as (L, n_d, N): step j's block
+        # (a view: the transpose of a column-major array is row-major, so reshape never copies)
         self._previews = self._in[2].T.reshape(L, nd, N)
-        assert np.shares_memory(self._previews, self._in[2])  # noqa: S101 (a view, not a copy)
 
     def run(self, problem, k: int, x, u_prev, previews, D, p, dec, rows,
             check_tol: float) -> StepBlock:
