@@ -461,7 +461,7 @@ def test_sigterm_during_rccd_saves_an_interrupted_design(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 128 + signal.SIGTERM, stderr
-    assert "Traceback" not in stderr and "stopped by SIGTERM" in stderr
+    assert "Traceback" not in stderr and "stopped by SIGTERM" in stderr, stderr
     r = ccd.load(out)
     assert r.status is Status.INTERRUPTED and r.stats["interrupted_by"] == "SIGTERM"
     assert r.stats["evaluations"] >= 8 and r.policy is not None

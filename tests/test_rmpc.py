@@ -420,6 +420,44 @@ def test_unrolled_steps_give_the_step_by_step_bits(dual_tank, pump):
             assert outcomes == {"feasible", "at 0", "later"}
 
 
+def test_mission_tube_steps_give_the_step_by_step_bits(dual_tank, pump):
+    """The mission tube's steps as two calls a step with the tube in numpy between
+    (ccd.control.tube_steps) against the controller's step one at a time: the same
+    evaluations bit for bit, feasible or failing at any step, on the dual tank, with the
+    curvature box, with a load of zero width (it adds no generator), on a one-input plant with
+    a path row and on one with a terminal row."""
+    import tests.certify_plants as cp
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    terminal = cp.make(terminal=lambda x, p: [x[1]],
+                       terminal_rows=(ccd.Signal("h2_end", "m", 0.94, 0.96),))
+    narrow = dual_tank.replace(w_lb=dual_tank.w_lb * [0.0, 1.0, 1.0],
+                               w_ub=dual_tank.w_ub * [0.0, 1.0, 1.0])
+    rng = np.random.default_rng(7)
+    feasible = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    cases = ((dual_tank, {}, feasible, 0.2, 10), (dual_tank, {"curvature": True}, feasible,
+                                                    0.1, 4),
+             (narrow, {}, feasible, 0.1, 4), (pump, {}, None, 1.0, 8),
+             (terminal, {}, None, 1.0, 8))
+    for problem, extra, centre, spread, n in cases:
+        lb, ub = decision_bounds(problem)
+        centre = (lb + ub) / 2 if centre is None else centre
+        zs = [centre] + [np.clip(centre + spread * (ub - lb) * (rng.random(lb.size) - 0.5),
+                                 lb, ub) for _ in range(n)]
+        horizon = 10 if problem.n_x == dual_tank.n_x else 5
+        fast, stepwise = (Evaluator(problem, RCCDOptions.of(tube="mission", horizon=horizon,
+                                                            **extra)) for _ in range(2))
+        stepwise.controller._tube_steps = False
+        outcomes = set()
+        for z in zs:
+            a, b = fast.evaluate(z, record=True), stepwise.evaluate(z, record=True)
+            assert _same_evaluation(a, b), (problem.name, extra, a.reason, b.reason)
+            outcomes.add("feasible" if a.feasible else "at 0" if a.k_fail == 0 else "later")
+        assert fast.controller._unrolled  # the two-call loop did serve these runs
+        if problem is dual_tank and not extra:  # feasible runs, and runs failing after 0
+            assert {"feasible", "later"} <= outcomes, outcomes
+
+
 def test_unrolled_steps_with_the_uncompiled_check(dual_tank, monkeypatch):
     """A row matrix past CHECK_COMPILE_MAX is checked by CasADi's virtual machine: the same
     evaluations bit for bit as step by step."""

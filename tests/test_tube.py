@@ -144,7 +144,7 @@ def test_certified_evaluation_is_stricter_than_the_paper(dual_tank):
         _, z0, Zw, Ze, Zu = cert.row_maps(lin, out.K, preview, x, u, preview[0])
         n_active = min(cert.N, pr.n_steps - k)
         lo_h, hi_h = paper.qp.tightened_bounds(z0, Zw, n_active, paper.rows.lb, paper.rows.ub)
-        margin, shift = tube_terms(Ze, Zu, state.tube)
+        margin, shift = tube_terms(np.hstack([Ze, Zu]), state.tube)
         assert not np.any(shift)
         lo_m, hi_m = cert.qp.tightened_bounds(z0, Zw, n_active, cert.rows.lb, cert.rows.ub,
                                               margin, shift)

@@ -11,7 +11,8 @@ still holds (its coupling blocks, the Riccati residual), so the controller falls
 step-by-step path exactly where that path would have redone the decomposition.
 
 The mission tube's margin and shift depend on this step's gain (through the rows'
-sensitivities Z_e, Z_u, also returned): the caller adds them to the tightened bounds,
+sensitivities [Z_e Z_u], also returned with the deviation maps [A + B K; K]): the caller
+adds them to the tightened bounds,
 which are affine in them.
 """
 
@@ -30,19 +31,24 @@ from ccd.model.plant import Linearization
 
 __all__ = ["FusedStep", "FusedOutcome"]
 
+# the inputs of the fused call, in order, before the constant ones (weights, scales, W)
+_IN_NAMES = ("x", "u_e", "preview", "p", "T", "T_inv", "n_active", "terminal_step", "row_lb",
+             "row_ub")
 _LIN_NAMES = ("g", "A", "B", "E", "h", "Hx", "Hu", "Hd", "t", "Tx", "Tu", "Td")
 
 
 class FusedOutcome(NamedTuple):
     """What one fused call produced.
 
-    The model and the gain are copies; the rows (``a``, ``lba``, ``uba``) and their
-    sensitivities (``Ze``, ``Zu``) are views of the call's buffer, valid until its next call
-    (the step that made them uses them and keeps none).
+    The model and the gain are copies; the rows (``a``, ``lba``, ``uba``) and the mission
+    tube's maps (``Z``, ``PhiK``, ``Ew_c``, ``EW``) are views of the call's buffer, valid until
+    its next call (the step that made them uses them and keeps none).
 
     ``A``, ``B``, ``E``, ``g``: the linear model (``ccd.model.plant.Linearization``'s); ``a``
     the scaled row matrix (flat, column-major), ``lba``, ``uba`` the tightened bounds
-    (without a mission tube's terms); ``Ze``, ``Zu`` the rows' sensitivities (mission tube);
+    (without a mission tube's terms); ``Z`` = [Z_e Z_u] the rows' sensitivities to the
+    deviation and the last input's, ``PhiK`` = [A + B K; K] the deviation maps, ``Ew_c`` and
+    ``EW`` = E diag(w_r) the load's centre and generators (mission tube);
     ``H``, ``h_g`` the QP's Hessian and gradient with an output cost.
     """
 
@@ -56,8 +62,10 @@ class FusedOutcome(NamedTuple):
     a: np.ndarray
     lba: np.ndarray
     uba: np.ndarray
-    Ze: np.ndarray | None
-    Zu: np.ndarray | None
+    Z: np.ndarray | None
+    PhiK: np.ndarray | None
+    Ew_c: np.ndarray | None
+    EW: np.ndarray | None
     H: np.ndarray | None
     h_g: np.ndarray | None
 
@@ -106,11 +114,17 @@ class FusedStep:
         zeros = ca.DM.zeros(qp.n_rows)
         rows = qp.rows_function(*params, n_active, terminal, row_lb, row_ub, zeros, zeros,
                                 w_c, w_r)
-        tube_maps = list(qp.tube_function(*params)) if tube else []
+        # the mission tube's row map [Z_e Z_u], its deviation maps [A + B K; K] and the
+        # load's centre and generators through E (ccd.control.tube.propagate)
+        tube_maps = ([ca.horzcat(*qp.tube_function(*params)),
+                      ca.vertcat(parts["A"] + ca.mtimes(parts["B"], K), K),
+                      ca.mtimes(parts["E"], w_c), parts["E"] * ca.repmat(w_r.T, n, 1)]
+                     if tube else [])
         lin_out = [parts[k] for k in ("A", "B", "E", "g")]
         outputs = [*rows[:3], K, coupling, residual, *lin_out, *tube_maps, *rows[3:]]
         names = ["a", "lba", "uba", "K", "coupling", "residual", "A", "B", "E", "g",
-                 *(["Ze", "Zu"] if tube else []), *(["H", "h_g"] if qp.variable_cost else [])]
+                 *(["Z", "PhiK", "Ew_c", "EW"] if tube else []),
+                 *(["H", "h_g"] if qp.variable_cost else [])]
         inputs = [x, u, preview, p, T, Ti, n_active, terminal, row_lb, row_ub, *weight_syms,
                   w_c, w_r]
         self.constants = [*weights, qp.w_c, qp.w_r]
@@ -131,23 +145,60 @@ class FusedStep:
         for view, value in zip(self._inputs[10:], self.constants, strict=True):
             view[...] = np.reshape(value, view.shape, order="F")
 
-    def __call__(self, x, u_e, preview, p, dec: Decomposition, n_active: int,
-                 terminal_step: int, row_lb, row_ub) -> FusedOutcome:
-        """Evaluate at a step; see :class:`FusedOutcome`."""
-        vx, vu, vprev, vp, vT, vTi, vn, vt, vlb, vub = self._inputs[:10]
-        vx[:, 0] = x
-        vu[:, 0] = u_e
-        vprev[...] = preview
+    def load(self, dec: Decomposition, p, row_lb, row_ub) -> None:
+        """Write the inputs that consecutive steps share into the call's buffer.
+
+        They are the decomposition, p and the rows' bounds.
+        """
+        vp, vT, vTi, vlb, vub = (self._inputs[i] for i in (3, 4, 5, 8, 9))
         vp[:, 0] = p
         vT[...] = dec.T
         vTi[...] = dec.T_inv
-        vn[...] = n_active
-        vt[...] = terminal_step
         vlb[:, 0] = row_lb
         vub[:, 0] = row_ub
+
+    def evaluate(self, x, u_e, preview, n_active: int, terminal_step: int) -> None:
+        """Evaluate at a step into the call's buffer (after :meth:`load`).
+
+        Read the outputs with :meth:`output` or :meth:`flat_output`.
+        """
+        vx, vu, vprev = self._inputs[:3]
+        vx[:, 0] = x
+        vu[:, 0] = u_e
+        vprev[...] = preview
+        self._inputs[6][...] = n_active
+        self._inputs[7][...] = terminal_step
         self.call.trigger()
+
+    def output(self, name: str) -> np.ndarray:
+        """One output in its shape, a view of the call's buffer (valid until the next call)."""
+        return self._outputs[name]
+
+    def input(self, name: str) -> np.ndarray:
+        """One of the per-step inputs in its shape, a view of the call's buffer.
+
+        For writing a step into: "x", "u_e", "preview", "p", "n_active", "terminal_step".
+        """
+        return self._inputs[_IN_NAMES.index(name)]
+
+    def flat_input(self, name: str) -> np.ndarray:
+        """As :meth:`input`, as a 1-D view (to bind another call's input to)."""
+        return self.input(name).reshape(-1, order="F")
+
+    def flat_output(self, name: str) -> np.ndarray:
+        """One output as a 1-D view of the call's buffer (column-major).
+
+        Valid until the next call: bind it, do not keep it.
+        """
+        return self._outputs[name].reshape(-1, order="F")
+
+    def __call__(self, x, u_e, preview, p, dec: Decomposition, n_active: int,
+                 terminal_step: int, row_lb, row_ub) -> FusedOutcome:
+        """Evaluate at a step; see :class:`FusedOutcome`."""
+        self.load(dec, p, row_lb, row_ub)
+        self.evaluate(x, u_e, preview, n_active, terminal_step)
         o = self._outputs
-        tube = (o["Ze"], o["Zu"]) if "Ze" in o else (None, None)
+        tube = ((o["Z"], o["PhiK"], o["Ew_c"][:, 0], o["EW"]) if "Z" in o else (None,) * 4)
         cost = ((o["H"].reshape((self.n_var, self.n_var), order="F").copy(),
                  o["h_g"][:, 0].copy()) if "H" in o else (None, None))
         return FusedOutcome(o["A"].copy(), o["B"].copy(), o["E"].copy(), o["g"][:, 0].copy(),

@@ -16,7 +16,7 @@ at the last sample and constrains nothing).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,6 +41,7 @@ from ccd.control.tube import (
     propagate,
     tube_terms,
 )
+from ccd.control.tube_steps import TubeSteps
 from ccd.control.unrolled import StepBlock, UnrolledSteps
 from ccd.errors import NotStabilizableError, ProblemDefinitionError, unknown_name
 from ccd.linalg import Decomposition
@@ -109,6 +110,9 @@ class RobustMPC:
         self.R_cost = weights(problem, "inputs", opt.cost_r, self.u_range, opt.bryson, "cost_r")
         self.w_c = 0.5 * (problem.w_lb + problem.w_ub)
         self.w_r = 0.5 * (problem.w_ub - problem.w_lb)
+        # the loads that move the mission tube (a zero half-width adds no generator)
+        self._w_keep = self.w_r != 0
+        self._w_all = bool(self._w_keep.all())
         groups = row_groups(problem)
         for key in dict(opt.output_cost or {}):
             if key not in groups or key.startswith(("rate ", "terminal ")):
@@ -144,7 +148,13 @@ class RobustMPC:
         self._unrollable = (self._fusable and opt.tube == "horizon"
                             and opt.solver in STATELESS & DUAL_ACTIVE_SET
                             and not self.qp.variable_cost)
-        self._unrolled: dict[int, UnrolledSteps] = {}
+        self._unrolled: dict[int, UnrolledSteps | TubeSteps] = {}
+        # the mission tube's steps, the tube in numpy between two calls a step
+        # (ccd.control.tube_steps): the same solver and cost conditions; both kinds are
+        # memoised in _unrolled (one controller has one tube)
+        self._tube_steps = (self._fusable and opt.tube == "mission"
+                            and opt.solver in STATELESS & DUAL_ACTIVE_SET
+                            and not self.qp.variable_cost)
         self._h_half = np.diag(self.qp.H) / 2
         self._dual_qp = opt.solver in DUAL_ACTIVE_SET
         self._no_tube = np.zeros(self.rows.size)
@@ -229,9 +239,9 @@ class RobustMPC:
         t_margin = t_shift = self._no_tube
         if fused is not None:
             lba, uba = fused.lba, fused.uba
-            if state.tube is not None and state.tube.G.shape[1]:
+            if state.tube is not None and state.tube.n_g:
                 # the tightened bounds are affine in the tube's margin and shift
-                t_margin, t_shift = tube_terms(fused.Ze, fused.Zu, state.tube)
+                t_margin, t_shift = tube_terms(fused.Z, state.tube)
                 lba = lba + (t_margin - t_shift) / self.rows.scale
                 uba = uba - (t_margin + t_shift) / self.rows.scale
             A, lba, uba, gap = self.qp.qp_rows(fused.a, lba, uba)
@@ -239,8 +249,8 @@ class RobustMPC:
             args = None
         else:
             args = make_args()
-            if state.tube is not None and state.tube.G.shape[1]:
-                t_margin, t_shift = tube_terms(*self.qp.tube_maps(args), state.tube)
+            if state.tube is not None and state.tube.n_g:
+                t_margin, t_shift = tube_terms(np.hstack(self.qp.tube_maps(args)), state.tube)
             A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                                self.rows.ub, t_margin, t_shift)
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
@@ -289,7 +299,9 @@ class RobustMPC:
                                "cost": self._cost(C, H, g), "C": C})
         tube = state.tube
         if tube is not None:
-            tube = self._next_tube(tube, lin, K, (x, u_e + c0, d_e, p))
+            maps = ((fused.PhiK, fused.Ew_c, fused.EW) if fused is not None else
+                    (np.vstack([lin.A + lin.B @ K, K]), lin.E @ self.w_c, lin.E * self.w_r))
+            tube = self._next_tube(tube, *maps, K, (x, u_e + c0, d_e, p))
         plan = None
         if self.time_varying:  # the inputs planned for the next steps, shifted by one
             planned = u_e + C.reshape(self.N, pr.n_u)
@@ -301,27 +313,39 @@ class RobustMPC:
                   ) -> tuple[StepBlock | None, RMPCState]:
         """Take steps k, k + 1, ... on the nominal plant x_{j+1} = F(x_j, u_j, D_j, p) at once.
 
-        Optional part of the controller protocol (the evaluator's fast path): up to ten steps
-        in one call (``ccd.control.unrolled``), each exactly what :meth:`step` would return,
+        Optional part of the controller protocol (the evaluator's fast path): with the
+        horizon tube up to ten steps in one call (``ccd.control.unrolled``), with the mission
+        tube up to 25 steps of two calls each, the tube propagated in numpy between them
+        (``ccd.control.tube_steps``); each step exactly what :meth:`step` would return,
         stopping before the first step :meth:`step` must take itself (a new decomposition, an
-        infeasible or doubtful QP). None where the call does not apply (then :meth:`step`
-        takes step k). ``previews`` (n_steps, N_p, n_d) and ``D`` (n_steps, n_d): every step's
-        preview and nominal disturbance, as :meth:`step` and the plant get them.
+        infeasible or doubtful QP), and the state returned with the tube after the steps taken.
+        None where the call does not apply (then :meth:`step` takes step k). ``previews``
+        (n_steps, N_p, n_d) and ``D`` (n_steps, n_d): every step's preview and nominal
+        disturbance, as :meth:`step` and the plant get them.
         """
         dec = state.decomposition
-        if (not (self._unrollable and self._fusable) or dec is None or not dec.n_controllable
+        if (not (self._unrollable or self._tube_steps) or dec is None or not dec.n_controllable
                 or type(self).step is not RobustMPC.step):  # a subclass's step is its own
             return None, state
         fn = self._unrolled.get(dec.n_controllable)
-        if fn is None:  # (the fused step has no tube or cost outputs here: see _unrollable)
+        if fn is None:  # (the fused step has no cost outputs here: see _unrollable)
             pr, qp = self.problem, self.qp
             qp_fn = conic_function(qp.n_var, qp.n_rows, self.options.solver,
                                    self.options.check_tol)
-            fn = UnrolledSteps(self._fused_fn(dec.n_controllable), qp_fn, qp.H, self.F_step.fn,
-                               (pr.n_x, pr.n_u, pr.n_d, pr.n_p, self.N), self.compile)
+            sizes = (pr.n_x, pr.n_u, pr.n_d, pr.n_p, self.N)
+            fused = self._fused_fn(dec.n_controllable)
+            fn = (UnrolledSteps(fused, qp_fn, qp.H, self.F_step.fn, sizes, self.compile)
+                  if self._unrollable else
+                  TubeSteps(fused, qp_fn, qp.H, self.F_step.fn, self.rows.scale, sizes,
+                            self.compile, None if self._w_all else self._w_keep))
             self._unrolled[dec.n_controllable] = fn
-        return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
-                      self.options.check_tol), state
+        if self._unrollable:
+            return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
+                          self.options.check_tol), state
+        block, tube = fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
+                             self.options.check_tol, state.tube,
+                             None if self._hess is None else self._curvature)
+        return block, replace(state, tube=tube)
 
     # ------------------------------------------------------------------ helpers
     def _cost(self, C, H=None, g=None) -> float:
@@ -385,11 +409,19 @@ class RobustMPC:
                 + (" with the back-off" if self.options.backoff else "")
                 + " is too large for this step")
 
-    def _next_tube(self, tube: Tube, lin, K, point) -> Tube:
-        """e_{k+1} = Phi e_k + E w_k (+ the curvature box when asked)."""
-        extra = (None if self._hess is None else
-                 curvature_box(tube, K, self.w_r, self._hess(*point)[0], self.problem.n_x))
-        return propagate(tube, lin.A + lin.B @ K, K, lin.E, self.w_c, self.w_r, extra)
+    def _next_tube(self, tube: Tube, PhiK, Ew_c, EW, K, point) -> Tube:
+        """e_{k+1} = Phi e_k + E w_k (+ the curvature box when asked).
+
+        ``PhiK`` = [A + B K; K], ``Ew_c`` = E w_c, ``EW`` = E diag(w_r); ``point`` (x, u, d_e,
+        p) the step's (for the curvature box).
+        """
+        extra = None if self._hess is None else self._curvature(tube, K, point)
+        new = EW if self._w_all else EW[:, self._w_keep]
+        return propagate(tube, PhiK, Ew_c, new, extra)
+
+    def _curvature(self, tube: Tube, K, point) -> np.ndarray:
+        """Return the curvature box of a step at ``point`` (x, u, d_e, p) (``curvature``)."""
+        return curvature_box(tube, K, self.w_r, self._hess(*point)[0], self.problem.n_x)
 
 
 def _make(problem: Problem, options: RMPCOptions, plant: SampledPlant) -> RobustMPC:

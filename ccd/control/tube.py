@@ -2,13 +2,14 @@
 
 e_{k+1} = Phi_k e_k + E_k w_k with Phi_k = A_k + B_k K_k, w_k in the box W = {w_c +- r}: a
 zonotope whose generators are kept exactly (no order reduction), for the state (G) and for the
-previously applied input (G_u = K_{k-1} G_{k-1}). Each predicted row is tightened by
-||Z_e G + Z_u G_u||_1 and shifted by Z_e c + Z_u c_u (docs/robust-mpc.md).
+previously applied input (G_u = K_{k-1} G_{k-1}), stacked with their centres as one matrix
+(:class:`Tube`). Each predicted row is tightened by ||Z_e G + Z_u G_u||_1 and shifted by
+Z_e c + Z_u c_u (docs/robust-mpc.md): both from one product [Z_e Z_u] H a step.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -16,46 +17,84 @@ import numpy as np
 __all__ = ["Tube", "empty_tube", "tube_terms", "propagate", "hessians_function", "curvature_box"]
 
 
-@dataclass(frozen=True)
-class Tube:
-    """Zonotope of the deployed deviation: generators G (n_x, n_g), G_u (n_u, n_g), centres."""
+class Tube(NamedTuple):
+    """Zonotope of the deployed deviation (e, e_u): H[:, 0] + H[:, 1:] xi, |xi|_inf <= 1.
 
-    G: np.ndarray
-    G_u: np.ndarray
-    center: np.ndarray
-    center_u: np.ndarray
+    ``H`` (n_x + n_u, 1 + n_g): column 0 the centres (c; c_u), the others the generators
+    (G; G_u), so that a row map [Z_e Z_u] takes centre and generators in one product.
+    (Immutable; a tuple, as one is made every step.)
+    """
+
+    H: np.ndarray
+    n_x: int
+
+    @property
+    def n_g(self) -> int:
+        """Number of generators."""
+        return self.H.shape[1] - 1
+
+    @property
+    def G(self) -> np.ndarray:
+        """The state deviation's generators (n_x, n_g) (a view)."""
+        return self.H[:self.n_x, 1:]
+
+    @property
+    def G_u(self) -> np.ndarray:
+        """The last input's deviation's generators (n_u, n_g) (a view)."""
+        return self.H[self.n_x:, 1:]
+
+    @property
+    def center(self) -> np.ndarray:
+        """The state deviation's centre (n_x,) (a view)."""
+        return self.H[:self.n_x, 0]
+
+    @property
+    def center_u(self) -> np.ndarray:
+        """The last input's deviation's centre (n_u,) (a view)."""
+        return self.H[self.n_x:, 0]
 
 
 def empty_tube(n_x: int, n_u: int) -> Tube:
     """Return the tube at the mission's start (the deployed loop starts exactly at x0)."""
-    return Tube(np.zeros((n_x, 0)), np.zeros((n_u, 0)), np.zeros(n_x), np.zeros(n_u))
+    return Tube(np.zeros((n_x + n_u, 1)), n_x)
 
 
-def tube_terms(Ze: np.ndarray, Zu: np.ndarray, tube: Tube) -> tuple[np.ndarray, np.ndarray]:
-    """Each row's margin ||Ze G + Zu G_u||_1 and its shift Ze c + Zu c_u."""
-    M = Ze @ tube.G
-    M += Zu @ tube.G_u           # in place: the same sums as Ze G + Zu G_u
+def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's margin ||Z_e G + Z_u G_u||_1 and its shift Z_e c + Z_u c_u.
+
+    ``Z`` = [Z_e Z_u] (n_rows, n_x + n_u). One product (generators by rows), |.| in place,
+    and the sums down the columns as a product with ones (BLAS's, 2 to 4 us faster than
+    numpy's sum at 150 to 300 generators: docs/performance.md). ``out``: two arrays (n_rows,)
+    to write margin and shift into (returned).
+    """
+    P = tube.H.T @ Z.T
+    M = P[1:]
     np.abs(M, out=M)
-    return M.sum(axis=1), Ze @ tube.center + Zu @ tube.center_u
+    margin, shift = out if out is not None else (np.empty(Z.shape[0]), np.empty(Z.shape[0]))
+    np.dot(np.ones(M.shape[0]), M, out=margin)
+    shift[:] = P[0]
+    return margin, shift
 
 
-def propagate(tube: Tube, Phi: np.ndarray, K: np.ndarray, E: np.ndarray, w_c: np.ndarray,
-              w_r: np.ndarray, extra: np.ndarray | None = None) -> Tube:
-    """One step of the tube: e_{k+1} = Phi e_k + E w_k (+ a box ``extra`` per state)."""
-    n_x, n_u, n_d = Phi.shape[0], K.shape[0], E.shape[1]
-    n_g = tube.G.shape[1]
-    n_new = n_d + (n_x if extra is not None else 0)
-    G = np.empty((n_x, n_g + n_new))
-    G_u = np.zeros((n_u, n_g + n_new))
-    np.matmul(Phi, tube.G, out=G[:, :n_g])
-    np.matmul(K, tube.G, out=G_u[:, :n_g])
-    G[:, n_g:n_g + n_d] = E * w_r[None, :]
+def propagate(tube: Tube, PhiK: np.ndarray, Ew_c: np.ndarray, new: np.ndarray,
+              extra: np.ndarray | None = None) -> Tube:
+    """One step of the tube: e_{k+1} = Phi e_k + E w_k (+ a box ``extra`` per state).
+
+    ``PhiK`` = [Phi; K] (n_x + n_u, n_x): the next state's and the applied input's deviation
+    maps; ``Ew_c`` = E w_c the load's centre; ``new`` (n_x, n_new) the new generators, E's
+    columns scaled by W's half-widths (those with a nonzero one); with ``extra``, the box's
+    nonzero half-widths are added as generators too.
+    """
+    n_x, n_g1 = tube.n_x, tube.H.shape[1]
     if extra is not None:
-        G[:, n_g + n_d:] = np.diag(extra)
-    keep = (G != 0).any(axis=0) | (G_u != 0).any(axis=0)
-    if not keep.all():
-        G, G_u = G[:, keep], G_u[:, keep]
-    return Tube(G=G, G_u=G_u, center=Phi @ tube.center + E @ w_c, center_u=K @ tube.center)
+        new = np.hstack([new, np.diag(extra)[:, extra != 0]])
+    H = np.empty((PhiK.shape[0], n_g1 + new.shape[1]))
+    np.matmul(PhiK, tube.H[:n_x], out=H[:, :n_g1])
+    H[:n_x, 0] += Ew_c
+    H[:n_x, n_g1:] = new
+    H[n_x:, n_g1:] = 0.0
+    return Tube(H, n_x)
 
 
 def hessians_function(problem, F: ca.Function) -> ca.Function:

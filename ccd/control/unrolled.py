@@ -32,7 +32,8 @@ from ccd.compile import compiled
 from ccd.control.fused import FusedStep
 from ccd.control.gain import RANK_TOL, RICCATI_TOL
 
-__all__ = ["UnrolledSteps", "StepBlock", "CHUNK_STEPS", "CHECK_MARGIN"]
+__all__ = ["UnrolledSteps", "StepBlock", "CHUNK_STEPS", "CHECK_MARGIN", "qp_and_plant",
+           "qp_inputs", "check_function", "active_rows"]
 
 # Steps per call. A chunk runs to its end even when a step inside it fails (the steps after
 # it are discarded), so a longer chunk wastes more on a mission that stops early; a shorter
@@ -102,14 +103,9 @@ class UnrolledSteps:
         p, T, Ti = ca.MX.sym("p", n_p), ca.MX.sym("T", n, n), ca.MX.sym("T_inv", n, n)
         row_lb, row_ub = ca.MX.sym("row_lb", n_rows), ca.MX.sym("row_ub", n_rows)
         tol = ca.MX.sym("check_tol")
-        # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
-        # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled,
-        # times a bound on that sum
-        rounding = 4 * n_var * np.finfo(float).eps
         constants = [ca.DM(np.ravel(c, order="F")) for c in fused.constants]
-        zeros_v, zeros_r, H = ca.DM.zeros(n_var), ca.DM.zeros(n_rows), ca.DM(H)
-        small = compile and n_rows * n_var <= CHECK_COMPILE_MAX
-        self.check = check = _check_function(n_rows, n_var, small)
+        self.check = check = check_function(n_rows, n_var, compile)
+        shared = qp_inputs(H)
         offsets = np.concatenate([[0], np.cumsum(fused.out_sizes)]).astype(int)
         part = dict(zip(fused.out_names, zip(offsets[:-1], offsets[1:], strict=True),
                         strict=True))
@@ -122,18 +118,10 @@ class UnrolledSteps:
             seg = {name: o[int(a):int(b)] for name, (a, b) in part.items()}
             # the row matrix once, as the QP takes it (every use reads this one copy)
             seg["a"] = ca.reshape(seg["a"], n_rows, n_var)
-            lba, uba, before, a_sq = _before_qp(seg)
-            C = qp_fn(h=H, g=zeros_v, a=seg["a"], lba=lba, uba=uba, lbx=-ca.inf, ubx=ca.inf,
-                      x0=zeros_v, lam_x0=zeros_v, lam_a0=zeros_r)["x"]
-            c0 = C[:m]
-            u_next = u + c0
-            x_next = plant_flat(ca.vertcat(x, u_next, d[:, j], p))
-            # a bound on every row's sum |A_ij C_j| (Cauchy-Schwarz: ||A_i|| ||C|| <= ||A||_F
-            # ||C||), for the rounding margin of the solution check
-            scale = ca.sqrt(a_sq * ca.dot(C, C))
-            out["ok"].append(_accepted(before, check(seg["a"], C, lba, uba), tol,
-                                       rounding * scale))
-            for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"])):
+            x_next, u_next, c0, ok = qp_and_plant(seg, qp_fn, shared, check, tol, plant_flat,
+                                                  (x, u, d[:, j], p))
+            for key, v in (("x", x_next), ("u", u_next), ("c", c0), ("K", seg["K"]),
+                           ("ok", ok)):
                 out[key].append(v)
             x, u = x_next, u_next
         inputs = [x0, u0, preview, d, n_active, terminal, p, T, Ti, row_lb, row_ub, tol]
@@ -159,12 +147,10 @@ class UnrolledSteps:
         ``previews`` (n_steps, N, n_d) and ``D`` (n_steps, n_d): the mission's; ``rows``
         the controller's ``RowLayout`` (its bounds).
         """
-        n, N = problem.n_steps, self.sizes[4]
+        n = problem.n_steps
         ks = np.minimum(np.arange(k, k + CHUNK_STEPS), n - 1)  # past the end: padding
-        terminal = (np.where(n - ks <= N, n - ks, -1) if problem.n_terminal
-                    else np.full(ks.size, -1))
-        block = self(x, u_prev, previews[ks], D[ks], np.minimum(N, n - ks), terminal, p, dec,
-                     rows.lb, rows.ub, check_tol)
+        block = self(x, u_prev, previews[ks], D[ks], *active_rows(problem, self.sizes[4], ks),
+                     p, dec, rows.lb, rows.ub, check_tol)
         return block if block.size <= n - k else StepBlock(*(v[:n - k] for v in block))
 
     def __call__(self, x, u_prev, previews, d, n_active, terminal, p, dec, row_lb, row_ub,
@@ -194,6 +180,52 @@ class UnrolledSteps:
             x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:-1], u_prev, u[:-1]
         K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
         return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e)
+
+
+def active_rows(problem, horizon: int, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return each step's active horizon rows and terminal step (-1: none).
+
+    min(N_p, n_steps - k) rows, as the controller's step computes them (the shrinking horizon
+    at the mission's end).
+    """
+    left = problem.n_steps - ks
+    terminal = (np.where(left <= horizon, left, -1) if problem.n_terminal
+                else np.full(ks.size, -1))
+    return np.minimum(horizon, left), terminal
+
+
+def qp_inputs(H: np.ndarray) -> dict:
+    """Return the QP's inputs that every step shares, as constants of an MX graph.
+
+    Its constant Hessian, no gradient, no bounds on the variables, a cold start: made once per
+    graph (each constant is a node the graph copies at every call).
+    """
+    n_var = H.shape[0]
+    zeros_v = ca.DM.zeros(n_var)
+    return {"h": ca.DM(H), "g": zeros_v, "lbx": -ca.inf, "ubx": ca.inf, "x0": zeros_v,
+            "lam_x0": zeros_v}
+
+
+def qp_and_plant(seg: dict, qp_fn: ca.Function, shared: dict, check: ca.Function, tol: ca.MX,
+                 plant_flat: ca.Function, point: tuple) -> tuple:
+    """One step after the fused call (MX): the QP, its checks and the nominal plant's step.
+
+    ``seg``: the fused call's outputs by name (``a`` as the (n_rows, n_var) row matrix, the
+    bounds with any tube terms added); ``shared``: :func:`qp_inputs`; ``point`` (x, u_prev, d,
+    p). Returns (x_next, u, c0, ok), ``ok`` as :func:`_accepted`.
+    """
+    x, u, d, p = point
+    n_rows, n_var = seg["a"].shape
+    lba, uba, before, a_sq = _before_qp(seg)
+    C = qp_fn(a=seg["a"], lba=lba, uba=uba, lam_a0=ca.DM.zeros(n_rows), **shared)["x"]
+    c0 = C[:u.numel()]
+    u_next = u + c0
+    x_next = plant_flat(ca.vertcat(x, u_next, d, p))
+    # two summation orders of a row's A C differ by at most 2 n_var eps sum_j |A_ij C_j|
+    # (each within n_var eps of it; Higham, Accuracy and Stability, Sec. 3.1): doubled, times
+    # a bound on that sum (Cauchy-Schwarz: ||A_i|| ||C|| <= ||A||_F ||C||)
+    rounding = 4 * n_var * np.finfo(float).eps * ca.sqrt(a_sq * ca.dot(C, C))
+    return x_next, u_next, c0, _accepted(before, check(seg["a"], C, lba, uba), tol, rounding)
 
 
 def _before_qp(seg: dict) -> tuple:
@@ -239,13 +271,15 @@ def _accepted(before, after, tol, rounding) -> ca.MX:
             * (viol <= tol - CHECK_MARGIN - rounding))
 
 
-def _check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
+def check_function(n_rows: int, n_var: int, compile: bool) -> ca.Function:
     """Return the solution check (A, C, lba, uba) -> (worst row, sum C, sum A C).
 
-    The controller's check. Compiled (SX, then C) up to ``CHECK_COMPILE_MAX`` entries of A:
-    as an MX product it cost more than the rest of the unrolled step's glue together
-    (docs/performance.md); past that, compiling it would take longer than it saves.
+    The controller's check. Compiled (SX, then C; with ``compile``) up to
+    ``CHECK_COMPILE_MAX`` entries of A: as an MX product it cost more than the rest of the
+    unrolled step's glue together (docs/performance.md); past that, compiling it would take
+    longer than it saves.
     """
+    compile = compile and n_rows * n_var <= CHECK_COMPILE_MAX
     sym = ca.SX if compile else ca.MX
     A, C = sym.sym("A", n_rows, n_var), sym.sym("C", n_var)
     lba, uba = sym.sym("lba", n_rows), sym.sym("uba", n_rows)
