@@ -448,12 +448,23 @@ def test_mission_tube_steps_give_the_step_by_step_bits(dual_tank, pump):
         fast, stepwise = (Evaluator(problem, RCCDOptions.of(tube="mission", horizon=horizon,
                                                             **extra)) for _ in range(2))
         stepwise.controller._tube_steps = False
-        outcomes = set()
+        taken = []  # the steps the fast path took
+        run_steps = fast.controller.run_steps
+
+        def counted(*args, run_steps=run_steps, taken=taken):
+            block, state = run_steps(*args)
+            taken.append(0 if block is None else block.size)
+            return block, state
+        fast.controller.run_steps = counted
+        outcomes, steps = set(), 0
         for z in zs:
             a, b = fast.evaluate(z, record=True), stepwise.evaluate(z, record=True)
             assert _same_evaluation(a, b), (problem.name, extra, a.reason, b.reason)
             outcomes.add("feasible" if a.feasible else "at 0" if a.k_fail == 0 else "later")
-        assert fast.controller._unrolled  # the two-call loop did serve these runs
+            steps += problem.n_steps if a.feasible else a.k_fail
+        # the two-call loop did serve these runs (all but each run's first step and the
+        # steps that fail, or make a new decomposition)
+        assert sum(taken) >= 0.8 * steps, (problem.name, extra, sum(taken), steps)
         if problem is dual_tank and not extra:  # feasible runs, and runs failing after 0
             assert {"feasible", "later"} <= outcomes, outcomes
 
@@ -517,6 +528,40 @@ def test_a_declined_fast_path_is_tried_again_later_and_later():
     assert all(gap >= 2 ** i for i, gap in enumerate(gaps))
 
 
+@pytest.mark.parametrize("tube", ["horizon", "mission"])
+def test_a_step_the_fast_path_declined_is_not_asked_of_it_again(dual_tank, tube):
+    """A block that stops before a step the controller's step must take (``declined``): the
+    evaluator takes that step so, without running the fast path on it a second time; the
+    runs stay the step-by-step ones."""
+    from ccd.methods.evaluation import Evaluator, decision_bounds
+    from ccd.methods.rccd import RCCDOptions
+    lb, ub = decision_bounds(dual_tank)
+    rng = np.random.default_rng(5)
+    centre = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    zs = [np.clip(centre + 0.3 * (ub - lb) * (rng.random(lb.size) - 0.5), lb, ub)
+          for _ in range(12)]
+    fast, stepwise = (Evaluator(dual_tank, RCCDOptions.of(tube=tube)) for _ in range(2))
+    stepwise.controller._unrollable = stepwise.controller._tube_steps = False
+    calls = []
+    run_steps = fast.controller.run_steps
+
+    def counted(k, *args):
+        block, state = run_steps(k, *args)
+        calls.append((k, block))
+        return block, state
+    fast.controller.run_steps = counted
+    n_declined = 0
+    for z in zs:
+        calls.clear()
+        a, b = fast.evaluate(z, record=True), stepwise.evaluate(z, record=True)
+        assert _same_evaluation(a, b), (a.reason, b.reason)
+        for i, (k1, b1) in enumerate(calls):
+            if b1 is not None and b1.size and b1.declined:
+                n_declined += 1  # step k1 + size was the controller step's alone
+                assert all(k2 != k1 + b1.size for k2, _ in calls[i + 1:]), calls
+    assert n_declined  # these designs have such blocks
+
+
 def test_a_subclass_step_is_not_bypassed(dual_tank):
     """The fast path reproduces RobustMPC.step: a subclass that overrides step sees every step."""
     from ccd.control.rmpc import RobustMPC
@@ -532,6 +577,60 @@ def test_a_subclass_step_is_not_bypassed(dual_tank):
     ev.controller.__class__ = Logged
     z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     assert ev.evaluate(z).feasible and seen == list(range(dual_tank.n_steps))
+
+
+def test_a_subclass_tube_is_not_bypassed(dual_tank):
+    """A subclass that changes the mission tube's propagation sees every step's: the fast path
+    (which propagates the tube itself) declines for it."""
+    from ccd.control.rmpc import RobustMPC
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    seen = []
+
+    class Wider(RobustMPC):
+        def _next_tube(self, tube, *args):
+            seen.append(tube.n_g)
+            return super()._next_tube(tube, *args)
+    ev = Evaluator(dual_tank, RCCDOptions.of(tube="mission"))
+    ev.controller.__class__ = Wider
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    assert ev.evaluate(z).feasible and len(seen) == dual_tank.n_steps
+
+
+def test_a_load_outside_the_state_equations_adds_no_generator():
+    """A load that enters only a path row (its column of E is structurally zero) adds nothing
+    to the mission tube, on both paths, which agree bit for bit."""
+    import casadi as ca
+
+    from ccd.methods.evaluation import Evaluator
+    from ccd.methods.rccd import RCCDOptions
+    n = 20
+    problem = ccd.Problem(
+        name="demand_in_a_row",
+        states=(ccd.Signal("h", "m", 0.5, 1.5, init_lb=1.0, init_ub=1.0),),
+        inputs=(ccd.Signal("q", "m3/s", 0.0, 3.0),),
+        disturbances=(ccd.Signal("d", "m3/s", 0.0, 5.0), ccd.Signal("e", "m3/s", 0.0, 5.0)),
+        params=(ccd.Signal("P", "-", 0.5, 2.0),),
+        dynamics=lambda x, u, d, p: [(u[0] - d[0]) / p[0]], objective=lambda p, x0: p[0],
+        dt=1.0, n_steps=n, d_nominal=np.tile([0.4, 0.2], (n, 1)), w_lb=np.array([-0.01, -0.02]),
+        w_ub=np.array([0.01, 0.02]),
+        path=lambda x, u, d, p: [u[0] - d[1] + 0.0 * ca.sin(x[0])], path_names=("supply",))
+    fast, stepwise = (Evaluator(problem, RCCDOptions.of(tube="mission", horizon=5))
+                      for _ in range(2))
+    stepwise.controller._tube_steps = False
+    tubes = []
+    run_steps = fast.controller.run_steps
+
+    def counted(*args):
+        block, state = run_steps(*args)
+        tubes.append(state.tube)
+        return block, state
+    fast.controller.run_steps = counted
+    z = np.array([1.0, 1.0, 0.4])
+    a, b = fast.evaluate(z, record=True), stepwise.evaluate(z, record=True)
+    assert a.feasible and _same_evaluation(a, b)
+    assert fast.controller._w_keep.tolist() == [True, False]
+    assert tubes[-1].n_g == n  # after the last step: one generator a step (d's), none from e
 
 
 def test_a_row_that_overflows_is_reported_not_raised():

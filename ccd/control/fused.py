@@ -85,7 +85,8 @@ class FusedStep:
     weights : tuple of ndarray
         The gain's weight inputs (Q, R, R^-1, x_scale, u_scale): ``LQRGain.weights``.
     tube : bool
-        Also return the rows' sensitivities Z_e, Z_u (the mission tube).
+        Also return the mission tube's maps: the rows' sensitivities [Z_e Z_u], the deviation
+        maps [A + B K; K], E w_c and E diag(w_r).
     compile : bool
     """
 

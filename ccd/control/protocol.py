@@ -67,8 +67,9 @@ class InnerController(Protocol):
 
     # Optional: ``run_steps(k, x, u_prev, previews, D, p, state) -> (block, state)``, steps
     # k, k + 1, ... on the nominal plant at once (a ``ccd.control.unrolled.StepBlock``, each
-    # step exactly what ``step`` gives; None or an empty block: ``step`` takes step k). The
-    # evaluator uses it where a controller has it (``RobustMPC.run_steps``).
+    # step exactly what ``step`` gives; None or an empty block: ``step`` takes step k; a
+    # block that says ``declined``: ``step`` takes the step after it). The evaluator uses it
+    # where a controller has it (``RobustMPC.run_steps``).
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import casadi as ca
 import numpy as np
 
 from ccd.control.fused import FusedStep
@@ -110,8 +111,11 @@ class RobustMPC:
         self.R_cost = weights(problem, "inputs", opt.cost_r, self.u_range, opt.bryson, "cost_r")
         self.w_c = 0.5 * (problem.w_lb + problem.w_ub)
         self.w_r = 0.5 * (problem.w_ub - problem.w_lb)
-        # the loads that move the mission tube (a zero half-width adds no generator)
-        self._w_keep = self.w_r != 0
+        # the loads that add generators to the mission tube: a nonzero half-width, and a
+        # column of E that is not structurally zero (a load that enters no state's equation,
+        # only a path row, say); the same choice on both paths, made once
+        E_pattern = np.array(ca.DM(self.plant.lin.sparsity_out(3), 1))  # output 3: E
+        self._w_keep = (self.w_r != 0) & E_pattern.any(axis=0)
         self._w_all = bool(self._w_keep.all())
         groups = row_groups(problem)
         for key in dict(opt.output_cost or {}):
@@ -315,18 +319,21 @@ class RobustMPC:
 
         Optional part of the controller protocol (the evaluator's fast path): with the
         horizon tube up to ten steps in one call (``ccd.control.unrolled``), with the mission
-        tube up to 25 steps of two calls each, the tube propagated in numpy between them
-        (``ccd.control.tube_steps``); each step exactly what :meth:`step` would return,
-        stopping before the first step :meth:`step` must take itself (a new decomposition, an
-        infeasible or doubtful QP), and the state returned with the tube after the steps taken.
-        None where the call does not apply (then :meth:`step` takes step k). ``previews``
-        (n_steps, N_p, n_d) and ``D`` (n_steps, n_d): every step's preview and nominal
-        disturbance, as :meth:`step` and the plant get them.
+        tube up to ``tube_steps.RUN_STEPS`` steps of two calls each, the tube propagated in
+        numpy between them (``ccd.control.tube_steps``). Each step is exactly what
+        :meth:`step` would return; the block stops before the first step :meth:`step` must
+        take itself (a new decomposition, an infeasible or doubtful QP: ``declined``). The
+        state is returned with the tube after the block's last step: a caller that keeps fewer
+        of its steps (a state out of its bounds) ends the mission there. None where the call
+        does not apply (then :meth:`step` takes step k). ``previews`` (n_steps, N_p, n_d) and
+        ``D`` (n_steps, n_d): every step's preview and nominal disturbance, as :meth:`step`
+        and the plant get them.
         """
         dec = state.decomposition
         if (not (self._unrollable or self._tube_steps) or dec is None or not dec.n_controllable
-                or type(self).step is not RobustMPC.step):  # a subclass's step is its own
-            return None, state
+                or any(getattr(type(self), name) is not getattr(RobustMPC, name)
+                       for name in ("step", "_next_tube", "_curvature"))):
+            return None, state  # a subclass's step (or tube) is its own
         fn = self._unrolled.get(dec.n_controllable)
         if fn is None:  # (the fused step has no cost outputs here: see _unrollable)
             pr, qp = self.problem, self.qp

@@ -22,7 +22,7 @@ class Tube(NamedTuple):
 
     ``H`` (n_x + n_u, 1 + n_g): column 0 the centres (c; c_u), the others the generators
     (G; G_u), so that a row map [Z_e Z_u] takes centre and generators in one product.
-    (Immutable; a tuple, as one is made every step.)
+    Immutable (a tuple, as one is made every step, and ``H`` is read-only: states share it).
     """
 
     H: np.ndarray
@@ -56,7 +56,9 @@ class Tube(NamedTuple):
 
 def empty_tube(n_x: int, n_u: int) -> Tube:
     """Return the tube at the mission's start (the deployed loop starts exactly at x0)."""
-    return Tube(np.zeros((n_x + n_u, 1)), n_x)
+    H = np.zeros((n_x + n_u, 1))
+    H.setflags(write=False)
+    return Tube(H, n_x)
 
 
 def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None
@@ -83,8 +85,10 @@ def propagate(tube: Tube, PhiK: np.ndarray, Ew_c: np.ndarray, new: np.ndarray,
 
     ``PhiK`` = [Phi; K] (n_x + n_u, n_x): the next state's and the applied input's deviation
     maps; ``Ew_c`` = E w_c the load's centre; ``new`` (n_x, n_new) the new generators, E's
-    columns scaled by W's half-widths (those with a nonzero one); with ``extra``, the box's
-    nonzero half-widths are added as generators too.
+    columns scaled by W's half-widths (the caller leaves out the loads that add nothing: a
+    zero half-width, a structurally zero column); with ``extra``, the box's nonzero
+    half-widths are added as generators too. Older generators are kept as they are, exact
+    zeros included (a column Phi maps to zero costs work, not accuracy).
     """
     n_x, n_g1 = tube.n_x, tube.H.shape[1]
     if extra is not None:
@@ -94,6 +98,7 @@ def propagate(tube: Tube, PhiK: np.ndarray, Ew_c: np.ndarray, new: np.ndarray,
     H[:n_x, 0] += Ew_c
     H[:n_x, n_g1:] = new
     H[n_x:, n_g1:] = 0.0
+    H.setflags(write=False)
     return Tube(H, n_x)
 
 

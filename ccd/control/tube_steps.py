@@ -72,7 +72,8 @@ class TubeSteps:
     compile : bool
         Compile the solution check to C (``ccd.compile``).
     keep : ndarray of bool or None
-        The loads with a nonzero half-width (those that add generators); None: all.
+        The loads that add generators (the controller's choice: a nonzero half-width and a
+        column of E not structurally zero); None: all.
     """
 
     def __init__(self, fused: FusedStep, qp_fn: ca.Function, H: np.ndarray,
@@ -117,8 +118,9 @@ class TubeSteps:
         K, point)``: the controller's curvature box at a step (``point`` (x, u, d_e, p)), or
         None without one.
 
-        The loop writes and reads the two calls' buffers directly (the fused call's
-        :meth:`FusedStep.evaluate` in place): its Python is most of what a step costs besides
+        The loop writes and reads the two calls' buffers directly (the writes of
+        :meth:`FusedStep.evaluate`, with n_active and the terminal step written only where
+        they change, at the mission's end): its Python is most of what a step costs besides
         the two calls and the tube's products.
         """
         n, m = self.sizes[:2]
@@ -165,4 +167,4 @@ class TubeSteps:
         x_e, u_e = np.empty((j, n)), np.empty((j, m))
         if j:  # each step's linearisation point: the state and the input before it
             x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:j - 1], u_prev, u[:j - 1]
-        return StepBlock(x_next[:j], u[:j], c[:j], Ks[:j], x_e, u_e), tube
+        return StepBlock(x_next[:j], u[:j], c[:j], Ks[:j], x_e, u_e, j < L), tube

@@ -57,6 +57,8 @@ class StepBlock(NamedTuple):
 
     ``x_next`` (size, n_x): the nominal plant's state after each step; ``u``, ``c``, ``K``,
     ``x_e``, ``u_e``: what each step's :class:`ccd.control.protocol.StepOutcome` holds.
+    ``declined``: the block stops before a step that the controller's step must take itself
+    (so the caller takes it that way, without asking the fast path again).
     """
 
     x_next: np.ndarray
@@ -65,6 +67,7 @@ class StepBlock(NamedTuple):
     K: np.ndarray
     x_e: np.ndarray
     u_e: np.ndarray
+    declined: bool = False
 
     @property
     def size(self) -> int:
@@ -151,7 +154,10 @@ class UnrolledSteps:
         ks = np.minimum(np.arange(k, k + CHUNK_STEPS), n - 1)  # past the end: padding
         block = self(x, u_prev, previews[ks], D[ks], *active_rows(problem, self.sizes[4], ks),
                      p, dec, rows.lb, rows.ub, check_tol)
-        return block if block.size <= n - k else StepBlock(*(v[:n - k] for v in block))
+        if block.size <= n - k:
+            return block
+        # the padding past the mission's end: the steps inside it are all accepted ones
+        return StepBlock(*(v[:n - k] for v in block[:6]))
 
     def __call__(self, x, u_prev, previews, d, n_active, terminal, p, dec, row_lb, row_ub,
                  check_tol: float) -> StepBlock:
@@ -179,7 +185,7 @@ class UnrolledSteps:
         if j:  # each step's linearisation point: the state and the input before it
             x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:-1], u_prev, u[:-1]
         K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
-        return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e)
+        return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e, bool(failed.size))
 
 
 def active_rows(problem, horizon: int, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

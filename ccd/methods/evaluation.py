@@ -193,6 +193,8 @@ class Evaluator:
             k += m
             if bad.size:
                 return stop(k, *self._out_of_bounds(k, over[m], excess[m]))
+            if block.declined:  # step k is the controller's step's: no second try of it here
+                retry_at = k + 1
             x, u_prev = X[k].copy(), U[k - 1].copy()
         if self._path is not None:  # the run's path rows (and algebraic bounds), all at once
             bad = self._path_violation(X, U, p)
