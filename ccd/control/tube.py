@@ -61,20 +61,28 @@ def empty_tube(n_x: int, n_u: int) -> Tube:
     return Tube(H, n_x)
 
 
-def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None,
+               work: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each row's margin ||Z_e G + Z_u G_u||_1 and its shift Z_e c + Z_u c_u.
 
     ``Z`` = [Z_e Z_u] (n_rows, n_x + n_u). One product (generators by rows), |.| in place,
     and the sums down the columns as a product with ones (BLAS's, 2 to 4 us faster than
     numpy's sum at 150 to 300 generators: docs/performance.md). ``out``: two arrays (n_rows,)
-    to write margin and shift into (returned).
+    to write margin and shift into (returned). ``work``: scratch (a flat array of at least
+    (n_g + 1) n_rows entries, and ones of at least n_g) for the product, so that consecutive
+    steps reuse the same memory (the same numbers; a mission-tube run's steps are about 1 %
+    faster so, docs/performance.md).
     """
-    P = tube.H.T @ Z.T
+    n_g1, n_rows = tube.H.shape[1], Z.shape[0]
+    if work is None:
+        P, ones = tube.H.T @ Z.T, np.ones(n_g1 - 1)
+    else:
+        P, ones = work[0][:n_g1 * n_rows].reshape(n_g1, n_rows), work[1][:n_g1 - 1]
+        np.matmul(tube.H.T, Z.T, out=P)
     M = P[1:]
     np.abs(M, out=M)
-    margin, shift = out if out is not None else (np.empty(Z.shape[0]), np.empty(Z.shape[0]))
-    np.dot(np.ones(M.shape[0]), M, out=margin)
+    margin, shift = out if out is not None else (np.empty(n_rows), np.empty(n_rows))
+    np.dot(ones, M, out=margin)
     shift[:] = P[0]
     return margin, shift
 

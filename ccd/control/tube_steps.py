@@ -141,6 +141,10 @@ class TubeSteps:
         x_next, u, c = (np.empty((L, size)) for size in (n, m, m))
         Ks = np.empty((L, m, n))
         v_x[:, 0], v_u[:, 0] = x, u_prev
+        # scratch for the margin's product, the size of the run's last tube, used by every step
+        # (the same memory each step: it stays in the cache)
+        most = tube.H.shape[1] + L * (EW.shape[1] + (n if curvature is not None else 0))
+        work = (np.empty(most * Z.shape[0]), np.ones(most))
         rows_at = None
         j = 0
         for j in range(L):
@@ -150,7 +154,7 @@ class TubeSteps:
                 v_n[...], v_t[...] = rows_at
             trigger_fused()
             if tube.H.shape[1] > 1:
-                tube_terms(Z, tube, (v_margin, v_shift))
+                tube_terms(Z, tube, (v_margin, v_shift), work)
             else:  # the deployed loop's start: no deviation yet
                 v_margin[:] = v_shift[:] = 0.0
             v_d[:] = D[j]
