@@ -580,8 +580,8 @@ def test_a_subclass_step_is_not_bypassed(dual_tank):
 
 
 def test_a_subclass_tube_is_not_bypassed(dual_tank):
-    """A subclass that changes the mission tube's propagation sees every step's: the fast path
-    (which propagates the tube itself) declines for it."""
+    """A subclass that changes the mission tube's propagation sees every step's, those the fast
+    path takes included (it propagates through the controller's ``_next_tube``)."""
     from ccd.control.rmpc import RobustMPC
     from ccd.methods.evaluation import Evaluator
     from ccd.methods.rccd import RCCDOptions

@@ -114,7 +114,7 @@ class RobustMPC:
         # the loads that add generators to the mission tube: a nonzero half-width, and a
         # column of E that is not structurally zero (a load that enters no state's equation,
         # only a path row, say); the same choice on both paths, made once
-        E_pattern = np.array(ca.DM(self.plant.lin.sparsity_out(3), 1))  # output 3: E
+        E_pattern = np.array(ca.DM(self.plant.lin.sparsity_out("E"), 1))
         self._w_keep = (self.w_r != 0) & E_pattern.any(axis=0)
         self._w_all = bool(self._w_keep.all())
         groups = row_groups(problem)
@@ -331,9 +331,8 @@ class RobustMPC:
         """
         dec = state.decomposition
         if (not (self._unrollable or self._tube_steps) or dec is None or not dec.n_controllable
-                or any(getattr(type(self), name) is not getattr(RobustMPC, name)
-                       for name in ("step", "_next_tube", "_curvature"))):
-            return None, state  # a subclass's step (or tube) is its own
+                or type(self).step is not RobustMPC.step):  # a subclass's step is its own
+            return None, state
         fn = self._unrolled.get(dec.n_controllable)
         if fn is None:  # (the fused step has no cost outputs here: see _unrollable)
             pr, qp = self.problem, self.qp
@@ -344,14 +343,13 @@ class RobustMPC:
             fn = (UnrolledSteps(fused, qp_fn, qp.H, self.F_step.fn, sizes, self.compile)
                   if self._unrollable else
                   TubeSteps(fused, qp_fn, qp.H, self.F_step.fn, self.rows.scale, sizes,
-                            self.compile, None if self._w_all else self._w_keep))
+                            self.compile))
             self._unrolled[dec.n_controllable] = fn
         if self._unrollable:
             return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
                           self.options.check_tol), state
         block, tube = fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,
-                             self.options.check_tol, state.tube,
-                             None if self._hess is None else self._curvature)
+                             self.options.check_tol, state.tube, self._next_tube)
         return block, replace(state, tube=tube)
 
     # ------------------------------------------------------------------ helpers
@@ -422,13 +420,10 @@ class RobustMPC:
         ``PhiK`` = [A + B K; K], ``Ew_c`` = E w_c, ``EW`` = E diag(w_r); ``point`` (x, u, d_e,
         p) the step's (for the curvature box).
         """
-        extra = None if self._hess is None else self._curvature(tube, K, point)
+        extra = (None if self._hess is None else
+                 curvature_box(tube, K, self.w_r, self._hess(*point)[0], self.problem.n_x))
         new = EW if self._w_all else EW[:, self._w_keep]
         return propagate(tube, PhiK, Ew_c, new, extra)
-
-    def _curvature(self, tube: Tube, K, point) -> np.ndarray:
-        """Return the curvature box of a step at ``point`` (x, u, d_e, p) (``curvature``)."""
-        return curvature_box(tube, K, self.w_r, self._hess(*point)[0], self.problem.n_x)
 
 
 def _make(problem: Problem, options: RMPCOptions, plant: SampledPlant) -> RobustMPC:

@@ -14,7 +14,8 @@ compiled calls with nothing but the tube between them:
 3. one MX call that adds them to the bounds, poses and solves the QP (DAQP inside the call),
    checks the step as the step-by-step path would (``ccd.control.unrolled.qp_and_plant``) and
    steps the nominal plant; its inputs are bound to the fused call's output buffer (no copy);
-4. the tube's propagation (``ccd.control.tube.propagate``, with the curvature box when asked).
+4. the tube's propagation (the controller's ``_next_tube``, which its step calls too: the loads
+   that add generators, the curvature box when asked).
 
 The step-by-step path's Python around each step (argument checks, outcome and state objects,
 numpy sums) is not run. Steps stop at the first one the in-call checks do not accept, which
@@ -31,13 +32,14 @@ import casadi as ca
 import numpy as np
 
 from ccd.control.fused import FusedStep
-from ccd.control.tube import Tube, propagate, tube_terms
+from ccd.control.tube import Tube, tube_terms
 from ccd.control.unrolled import (
     StepBlock,
     active_rows,
     check_function,
     qp_and_plant,
     qp_inputs,
+    step_block,
 )
 
 __all__ = ["TubeSteps", "RUN_STEPS"]
@@ -71,14 +73,11 @@ class TubeSteps:
         (n_x, n_u, n_d, n_p, horizon).
     compile : bool
         Compile the solution check to C (``ccd.compile``).
-    keep : ndarray of bool or None
-        The loads that add generators (the controller's choice: a nonzero half-width and a
-        column of E not structurally zero); None: all.
     """
 
     def __init__(self, fused: FusedStep, qp_fn: ca.Function, H: np.ndarray,
                  plant_flat: ca.Function, row_scale: np.ndarray, sizes: tuple,
-                 compile: bool, keep: np.ndarray | None = None) -> None:
+                 compile: bool) -> None:
         n, m, nd, n_p, _ = sizes
         n_rows, n_var = fused.n_rows, fused.n_var
         seg = {name: ca.MX.sym(name, fused.flat_output(name).size) for name in _FROM_FUSED}
@@ -96,7 +95,7 @@ class TubeSteps:
                                               check_function(n_rows, n_var, compile), tol,
                                               plant_flat, (x, u, d, p))
         self.fn = ca.Function("rmpc_tube_step", inputs, [x_next, u_next, c0, ok])
-        self.fused, self.sizes, self.keep = fused, sizes, keep
+        self.fused, self.sizes = fused, sizes
         # zero-copy buffers: the fused call's outputs are this call's first inputs
         self._buf, self._trigger = self.fn.buffer()
         # and its x, u_prev and p are the fused call's inputs
@@ -111,12 +110,12 @@ class TubeSteps:
             self._buf.set_res(i, memoryview(a))
 
     def run(self, problem, k: int, x, u_prev, previews, D, p, dec, rows, check_tol: float,
-            tube: Tube, curvature: Callable | None = None) -> tuple[StepBlock, Tube]:
+            tube: Tube, next_tube: Callable) -> tuple[StepBlock, Tube]:
         """Run steps k, k + 1, ... (at most ``RUN_STEPS``, inside the mission) from ``tube``.
 
-        Returns the accepted steps (possibly none) and the tube after them. ``curvature(tube,
-        K, point)``: the controller's curvature box at a step (``point`` (x, u, d_e, p)), or
-        None without one.
+        Returns the accepted steps (possibly none) and the tube after them. ``next_tube(tube,
+        PhiK, Ew_c, EW, K, point)``: the controller's propagation (``point`` (x, u, d_e, p),
+        for its curvature box), the one its step uses.
 
         The loop writes and reads the two calls' buffers directly (the writes of
         :meth:`FusedStep.evaluate`, with n_active and the terminal step written only where
@@ -124,7 +123,7 @@ class TubeSteps:
         the two calls and the tube's products.
         """
         n, m = self.sizes[:2]
-        fused, keep = self.fused, self.keep
+        fused = self.fused
         fused.load(dec, p, rows.lb, rows.ub)
         v_margin, v_shift, v_d, v_tol = self._in
         v_tol[0] = check_tol
@@ -143,7 +142,7 @@ class TubeSteps:
         v_x[:, 0], v_u[:, 0] = x, u_prev
         # scratch for the margin's product, the size of the run's last tube, used by every step
         # (the same memory each step: it stays in the cache)
-        most = tube.H.shape[1] + L * (EW.shape[1] + (n if curvature is not None else 0))
+        most = tube.H.shape[1] + L * (EW.shape[1] + n)  # n_d loads and a box a step, at most
         work = (np.empty(most * Z.shape[0]), np.ones(most))
         rows_at = None
         j = 0
@@ -162,13 +161,9 @@ class TubeSteps:
             if not o_ok[0]:
                 break
             x_next[j], u[j], c[j], Ks[j] = o_x, o_u, o_c, K
-            extra = (None if curvature is None else
-                     curvature(tube, Ks[j], (x_next[j - 1] if j else x, u[j], previews[j][0], p)))
-            tube = propagate(tube, PhiK, Ew_c, EW if keep is None else EW[:, keep], extra)
+            tube = next_tube(tube, PhiK, Ew_c, EW, Ks[j],
+                             (x_next[j - 1] if j else x, u[j], previews[j][0], p))
             v_x[:, 0], v_u[:, 0] = o_x, o_u
         else:
             j = L
-        x_e, u_e = np.empty((j, n)), np.empty((j, m))
-        if j:  # each step's linearisation point: the state and the input before it
-            x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:j - 1], u_prev, u[:j - 1]
-        return StepBlock(x_next[:j], u[:j], c[:j], Ks[:j], x_e, u_e, j < L), tube
+        return step_block(x, u_prev, x_next[:j], u[:j], c[:j], Ks[:j], j < L), tube

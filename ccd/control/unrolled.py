@@ -33,7 +33,7 @@ from ccd.control.fused import FusedStep
 from ccd.control.gain import RANK_TOL, RICCATI_TOL
 
 __all__ = ["UnrolledSteps", "StepBlock", "CHUNK_STEPS", "CHECK_MARGIN", "qp_and_plant",
-           "qp_inputs", "check_function", "active_rows"]
+           "qp_inputs", "check_function", "active_rows", "step_block"]
 
 # Steps per call. A chunk runs to its end even when a step inside it fails (the steps after
 # it are discarded), so a longer chunk wastes more on a mission that stops early; a shorter
@@ -180,12 +180,21 @@ class UnrolledSteps:
         X, U, Cs, Ks, ok = self._out
         failed = np.flatnonzero(ok[0] == 0)
         j = int(failed[0]) if failed.size else ok.shape[1]
-        x_next, u = X[:, :j].T.copy(), U[:, :j].T.copy()
-        x_e, u_e = np.empty((j, n)), np.empty((j, m))
-        if j:  # each step's linearisation point: the state and the input before it
-            x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:-1], u_prev, u[:-1]
         K = Ks[:, :j].T.reshape((j, n, m)).transpose(0, 2, 1).copy()  # column-major (m, n)
-        return StepBlock(x_next, u, Cs[:, :j].T.copy(), K, x_e, u_e, bool(failed.size))
+        return step_block(x, u_prev, X[:, :j].T.copy(), U[:, :j].T.copy(), Cs[:, :j].T.copy(),
+                          K, bool(failed.size))
+
+
+def step_block(x, u_prev, x_next, u, c, K, declined: bool) -> StepBlock:
+    """Return the block of steps taken from state x after input u_prev.
+
+    Each step's linearisation point (x_e, u_e) is the state and the input before it.
+    """
+    j, n, m = x_next.shape[0], x_next.shape[1], u.shape[1]
+    x_e, u_e = np.empty((j, n)), np.empty((j, m))
+    if j:
+        x_e[0], x_e[1:], u_e[0], u_e[1:] = x, x_next[:-1], u_prev, u[:-1]
+    return StepBlock(x_next, u, c, K, x_e, u_e, declined)
 
 
 def active_rows(problem, horizon: int, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
