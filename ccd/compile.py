@@ -11,6 +11,11 @@ serialisation and of this recipe (``RECIPE``), written under a temporary name an
 parallel workers and later runs reuse it. Without a C compiler the function is returned
 merged but not compiled (CasADi's virtual machine runs it), with a warning in the log.
 
+C sources of ccd itself (the mission tube's margin kernel, ``ccd/control/tube_kernel.c``)
+are built the same way into CPython extensions (:func:`compiled_extension`), for work numpy
+can only do in several passes over memory; without a compiler or Python's headers their
+callers run numpy.
+
 Whether to compile is an option (the robust MPC's ``compile``). ``CCD_COMPILE=0`` only sets
 its default (None: compile when a compiler is found); an explicit ``compile=True`` is obeyed,
 and the effective value is recorded in a result's ``stats["options"]``
@@ -20,18 +25,22 @@ and the effective value is recorded in a result's ``stats["options"]``
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import logging
 import os
 import shutil
 import subprocess
+import sysconfig
 import tempfile
+from functools import cache
 from pathlib import Path
+from types import ModuleType
 
 import casadi as ca
 
 log = logging.getLogger("ccd")
 
-__all__ = ["compiled", "compiler_available", "default_compile", "merged"]
+__all__ = ["compiled", "compiled_extension", "compiler_available", "default_compile", "merged"]
 
 # How a function becomes a shared library (part of the cache key: a library built by an
 # earlier recipe is not reused): common subexpressions merged, gcc -O1 (docs/performance.md).
@@ -94,6 +103,61 @@ def compiled(fn: ca.Function) -> ca.Function:
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         log.warning("could not compile %s (%s); using CasADi's virtual machine", fn.name(), exc)
         return merged(fn)
+
+
+# How a C source of ccd becomes a CPython extension (part of its cache key, with the source,
+# the interpreter's ABI tag and header path): gcc -O2, the vector paths chosen at run time by
+# the sources themselves (no -march: a cache may be shared by machines of different CPUs).
+EXTENSION_RECIPE = b"ext;-O2"
+
+
+@cache
+def compiled_extension(source: str) -> ModuleType | None:
+    """Return the CPython extension built from the C file ``source`` of ccd, or None.
+
+    Built once per source, interpreter and recipe into the cache (as :func:`compiled`'s
+    libraries: a temporary name, then renamed) and loaded from there; cached in the process
+    too (a compiled module is a constant of the installation). None, with a warning in the
+    log, when there is no C compiler or no Python headers, or the build fails: the callers
+    then take their numpy path.
+
+    Parameters
+    ----------
+    source : str
+        The C file's path relative to the package (``"control/tube_kernel.c"``). It defines
+        its module's init function as ``PyInit_`` + the ``MODULE_SYMBOL`` macro.
+    """
+    cc = compiler_available()
+    path = Path(__file__).parent / source
+    include = sysconfig.get_paths()["include"]
+    if cc is None or not (Path(include) / "Python.h").exists():
+        log.warning("no C compiler or Python headers: %s runs in numpy", source)
+        return None
+    suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+    text = path.read_bytes()
+    key = hashlib.sha256(EXTENSION_RECIPE + suffix.encode() + include.encode()
+                         + text).hexdigest()[:20]
+    symbol = f"{path.stem}_{key}"
+    try:
+        cache_dir = _cache_dir()
+        so = cache_dir / f"{symbol}{suffix}"
+        if not so.exists():
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:
+                out = Path(tmp) / so.name
+                subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{include}",
+                                f"-DMODULE_SYMBOL={symbol}", f'-DMODULE_NAME="{symbol}"',
+                                str(path), "-o", str(out), "-lm"],
+                               check=True, capture_output=True, timeout=600)
+                os.replace(out, so)
+            log.info("compiled %s to %s", source, so)
+        spec = importlib.util.spec_from_file_location(symbol, so)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    except (OSError, ImportError, subprocess.SubprocessError) as exc:
+        log.warning("could not compile %s (%s): it runs in numpy", source, exc)
+        return None
 
 
 def merged(fn: ca.Function) -> ca.Function:

@@ -4,9 +4,10 @@ import itertools
 
 import numpy as np
 from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from ccd.control.rmpc import RMPCOptions, RMPCState, RobustMPC
-from ccd.control.tube import tube_terms
+from ccd.control.tube import Tube, tube_terms
 from ccd.methods.evaluation import Evaluator
 from ccd.methods.rccd import RCCDOptions
 from ccd.model.plant import linearize
@@ -166,3 +167,88 @@ def test_certified_evaluation_is_stricter_than_the_paper(dual_tank):
     assert paper_run.feasible
     assert not deployed.feasible and "vertex of W" in deployed.reason
     assert not certified.feasible and certified.k_fail == k_fail < pr.n_steps
+
+
+# ---------------------------------------------------------------- the compiled margin kernel
+def _kernel_module():
+    import pytest
+
+    from ccd.compile import compiled_extension
+    module = compiled_extension("control/tube_kernel.c")
+    if module is None:
+        pytest.skip("no C compiler or Python headers: the margins run in numpy")
+    return module
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 11), st.integers(1, 9), st.integers(0, 21), st.sampled_from("FCS"),
+       st.integers(0, 2**32 - 1))
+def test_margin_kernel_is_numpy_s_margins_to_rounding(n_rows, n_h, n_g, layout, seed):
+    """The kernel's margins and shifts against numpy's (tube_terms without a kernel), on row
+    counts around its tiles of four and generator counts around its lanes, for Z in column,
+    row and strided layouts; its vector and plain paths give the same bits."""
+    module = _kernel_module()
+    rng = np.random.default_rng(seed)
+    Z = rng.standard_normal((n_rows, 2 * n_h))[:, ::2] if layout == "S" else np.asarray(
+        rng.standard_normal((n_rows, n_h)), order=layout)
+    H = rng.standard_normal((n_h, 1 + n_g))
+    H[:, rng.random(1 + n_g) < 0.2] = 0.0  # exact zeros (a column Phi maps to zero)
+    tube = Tube(H, n_h)
+    margin, shift = tube_terms(Z, tube, kernel=module.terms)
+    ref_margin, ref_shift = tube_terms(Z, tube)
+    # each sum of n_g terms of n_h products: the two orders differ by rounding only
+    bound = 4 * (n_h + n_g + 1) * np.finfo(float).eps
+    size = np.abs(Z) @ np.abs(H)
+    assert np.all(np.abs(margin - ref_margin) <= bound * size[:, 1:].sum(axis=1))
+    assert np.all(np.abs(shift - ref_shift) <= bound * size[:, 0])
+    plain = np.empty(n_rows), np.empty(n_rows)
+    module.terms_plain(Z, H, *plain)
+    assert np.array_equal(plain[0], margin) and np.array_equal(plain[1], shift)
+
+
+def test_margin_kernel_refuses_what_it_cannot_read():
+    """Wrong dtype, rank, shapes or a non-contiguous H: a one-line error naming the inputs."""
+    import pytest
+    module = _kernel_module()
+    Z, H, m, s = np.ones((3, 2)), np.ones((2, 4)), np.empty(3), np.empty(3)
+    module.terms(Z, H, m, s)
+    assert np.array_equal(m, [6.0] * 3) and np.array_equal(s, [2.0] * 3)
+    for args, error, text in (((Z.astype(np.float32), H, m, s), TypeError, "Z must be"),
+                              ((Z, H[0], m, s), TypeError, "H must be"),
+                              ((Z, np.ones((3, 4)), m, s), ValueError, "Z (3, 2), H (3, 4)"),
+                              ((Z, H[:, ::2], m, s), ValueError, "contiguous rows"),
+                              ((Z, H, np.empty(2), s), ValueError, "margin (2,), shift (3,)"),
+                              ((Z, H, m), TypeError, "expected 4 arguments")):
+        with pytest.raises(error) as info:
+            module.terms(*args)
+        assert text in str(info.value) and "\n" not in str(info.value), str(info.value)
+    with pytest.raises(ValueError, match="read-only"):
+        H.setflags(write=False)
+        module.terms(Z, H, m, H[0, :3])  # an output that cannot be written
+
+
+def test_a_controller_takes_the_kernel_only_when_compiling(dual_tank, monkeypatch):
+    """compile=True: the mission tube's margins by the kernel; compile=False: by numpy (the
+    same numbers to rounding, so both evaluations agree on this design)."""
+    _kernel_module()
+    import ccd.control.tube as tube_module
+    calls = []
+    real = tube_module.terms_kernel
+
+    def spy(compile):
+        calls.append(compile)
+        return real(compile)
+    monkeypatch.setattr(tube_module, "terms_kernel", spy)
+    import ccd.control.rmpc as rmpc
+    import ccd.control.tube_steps as tube_steps
+    monkeypatch.setattr(rmpc, "terms_kernel", spy)
+    monkeypatch.setattr(tube_steps, "terms_kernel", spy)
+    z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
+    runs = {}
+    for compile in (True, False):
+        calls.clear()
+        ev = Evaluator(dual_tank, RCCDOptions.of(tube="mission", compile=compile))
+        runs[compile] = ev.evaluate(z, record=True)
+        assert calls and set(calls) == {compile}
+    assert runs[True].feasible and runs[False].feasible
+    assert np.allclose(runs[True].x, runs[False].x, rtol=1e-9, atol=1e-12)

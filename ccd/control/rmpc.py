@@ -40,6 +40,7 @@ from ccd.control.tube import (
     empty_tube,
     hessians_function,
     propagate,
+    terms_kernel,
     tube_terms,
 )
 from ccd.control.tube_steps import TubeSteps
@@ -245,7 +246,8 @@ class RobustMPC:
             lba, uba = fused.lba, fused.uba
             if state.tube is not None and state.tube.n_g:
                 # the tightened bounds are affine in the tube's margin and shift
-                t_margin, t_shift = tube_terms(fused.Z, state.tube)
+                t_margin, t_shift = tube_terms(fused.Z, state.tube,
+                                                kernel=terms_kernel(self.compile))
                 lba = lba + (t_margin - t_shift) / self.rows.scale
                 uba = uba - (t_margin + t_shift) / self.rows.scale
             A, lba, uba, gap = self.qp.qp_rows(fused.a, lba, uba)
@@ -254,7 +256,8 @@ class RobustMPC:
         else:
             args = make_args()
             if state.tube is not None and state.tube.n_g:
-                t_margin, t_shift = tube_terms(np.hstack(self.qp.tube_maps(args)), state.tube)
+                t_margin, t_shift = tube_terms(np.hstack(self.qp.tube_maps(args)), state.tube,
+                                                kernel=terms_kernel(self.compile))
             A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                                self.rows.ub, t_margin, t_shift)
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)

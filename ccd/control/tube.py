@@ -9,12 +9,16 @@ Z_e c + Z_u c_u (docs/robust-mpc.md): both from one product [Z_e Z_u] H a step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["Tube", "empty_tube", "tube_terms", "propagate", "hessians_function", "curvature_box"]
+from ccd.compile import compiled_extension
+
+__all__ = ["Tube", "empty_tube", "tube_terms", "terms_kernel", "propagate", "hessians_function",
+           "curvature_box"]
 
 
 class Tube(NamedTuple):
@@ -61,11 +65,28 @@ def empty_tube(n_x: int, n_u: int) -> Tube:
     return Tube(H, n_x)
 
 
+def terms_kernel(compile: bool) -> Callable | None:
+    """Return the compiled margins-and-shifts kernel (``compile`` asked and built), or None.
+
+    ``kernel(Z, H, margin, shift)`` writes what :func:`tube_terms` returns into ``margin``
+    and ``shift``, summing each product as it is made (no product matrix: about twice as
+    fast, and the calls around it keep their cache; docs/performance.md). Its sums are in
+    another order than numpy's, so the two differ in the last bits: a controller uses one of
+    them for all its steps (its ``compile`` option).
+    """
+    if not compile:
+        return None
+    module = compiled_extension("control/tube_kernel.c")
+    return None if module is None else module.terms
+
+
 def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None,
-               work: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+               work: tuple | None = None, kernel: Callable | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Each row's margin ||Z_e G + Z_u G_u||_1 and its shift Z_e c + Z_u c_u.
 
-    ``Z`` = [Z_e Z_u] (n_rows, n_x + n_u). One product (generators by rows), |.| in place,
+    ``Z`` = [Z_e Z_u] (n_rows, n_x + n_u). With ``kernel`` (:func:`terms_kernel`), its sums;
+    without, numpy's: one product (generators by rows), |.| in place,
     and the sums down the columns as a product with ones (BLAS's, 2 to 4 us faster than
     numpy's sum at 150 to 300 generators: docs/performance.md). ``out``: two arrays (n_rows,)
     to write margin and shift into (returned). ``work``: scratch (a flat array of at least
@@ -74,6 +95,10 @@ def tube_terms(Z: np.ndarray, tube: Tube, out: tuple | None = None,
     faster so, docs/performance.md).
     """
     n_g1, n_rows = tube.H.shape[1], Z.shape[0]
+    if kernel is not None:
+        margin, shift = out if out is not None else (np.empty(n_rows), np.empty(n_rows))
+        kernel(Z, tube.H, margin, shift)
+        return margin, shift
     if work is None:
         P, ones = tube.H.T @ Z.T, np.ones(n_g1 - 1)
     else:

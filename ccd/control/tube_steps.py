@@ -9,8 +9,9 @@ compiled calls with nothing but the tube between them:
 
 1. the fused call at x_k (``ccd.control.fused``: linearisation, gain, rows, and the tube's
    maps [Z_e Z_u], [A + B K; K], E w_c and E diag(w_r));
-2. the tube's margin and shift (``ccd.control.tube.tube_terms``, numpy, the step-by-step
-   path's own function);
+2. the tube's margin and shift (``ccd.control.tube.tube_terms``'s: the compiled kernel of
+   ``ccd.control.tube.terms_kernel`` when compiling, else numpy; the step-by-step path's own
+   choice, so the same bits);
 3. one MX call that adds them to the bounds, poses and solves the QP (DAQP inside the call),
    checks the step as the step-by-step path would (``ccd.control.unrolled.qp_and_plant``) and
    steps the nominal plant; its inputs are bound to the fused call's output buffer (no copy);
@@ -32,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from ccd.control.fused import FusedStep
-from ccd.control.tube import Tube, tube_terms
+from ccd.control.tube import Tube, terms_kernel, tube_terms
 from ccd.control.unrolled import (
     StepBlock,
     active_rows,
@@ -95,7 +96,7 @@ class TubeSteps:
                                               check_function(n_rows, n_var, compile), tol,
                                               plant_flat, (x, u, d, p))
         self.fn = ca.Function("rmpc_tube_step", inputs, [x_next, u_next, c0, ok])
-        self.fused, self.sizes = fused, sizes
+        self.fused, self.sizes, self.compile = fused, sizes, compile
         # zero-copy buffers: the fused call's outputs are this call's first inputs
         self._buf, self._trigger = self.fn.buffer()
         # and its x, u_prev and p are the fused call's inputs
@@ -142,8 +143,9 @@ class TubeSteps:
         v_x[:, 0], v_u[:, 0] = x, u_prev
         # scratch for the margin's product, the size of the run's last tube, used by every step
         # (the same memory each step: it stays in the cache)
+        kernel = terms_kernel(self.compile)
         most = tube.H.shape[1] + L * (EW.shape[1] + n)  # n_d loads and a box a step, at most
-        work = (np.empty(most * Z.shape[0]), np.ones(most))
+        work = None if kernel else (np.empty(most * Z.shape[0]), np.ones(most))
         rows_at = None
         j = 0
         for j in range(L):
@@ -152,10 +154,12 @@ class TubeSteps:
                 rows_at = n_active[j], terminal[j]
                 v_n[...], v_t[...] = rows_at
             trigger_fused()
-            if tube.H.shape[1] > 1:
-                tube_terms(Z, tube, (v_margin, v_shift), work)
-            else:  # the deployed loop's start: no deviation yet
+            if tube.H.shape[1] == 1:  # the deployed loop's start: no deviation yet
                 v_margin[:] = v_shift[:] = 0.0
+            elif kernel is not None:
+                kernel(Z, tube.H, v_margin, v_shift)
+            else:
+                tube_terms(Z, tube, (v_margin, v_shift), work)
             v_d[:] = D[j]
             self._trigger()
             if not o_ok[0]:
