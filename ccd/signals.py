@@ -4,9 +4,13 @@ Inside :func:`handled`, either signal asks the running method to stop at its nex
 and return the best design so far, with status ``interrupted``:
 
 - the first signal records the request (:func:`requested`); code inside :func:`interruptible`
-  (the wait for a block of evaluations) is interrupted at once by a KeyboardInterrupt, code
-  outside it (an IPOPT solve, the design run, a file being written) runs on, and the method
-  checks the request at its next block;
+  (a block of evaluations) is interrupted at once by a KeyboardInterrupt, code outside it (an
+  IPOPT solve, the design run, a file being written) runs on, and the method checks the
+  request at its next block. An executor's wait for its workers is interruptible by polling
+  instead (:func:`polled`: it calls :func:`check` between two looks at its workers), so that
+  the KeyboardInterrupt is raised where the wait can take it, not inside whatever the
+  interpreter was running when the signal came (a finalizer run by the garbage collector
+  would print it as an ignored exception, with its traceback, and swallow it);
 - a second signal raises KeyboardInterrupt wherever the code is (files being written are still
   removed whole: ``ccd.result.atomic_path``); a signal within ``REPEAT_S`` of the first is the
   same request (``timeout`` sends SIGTERM to the command and then to its process group, so
@@ -28,15 +32,15 @@ import threading
 import time
 from collections.abc import Iterator
 
-__all__ = ["handled", "interruptible", "requested", "request", "clear", "reinstall",
-           "exit_code", "SIGNALS"]
+__all__ = ["handled", "interruptible", "polled", "check", "requested", "request", "clear",
+           "reinstall", "exit_code", "SIGNALS"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 REPEAT_S = 0.25  # s: a second signal sooner than this after the first is the same request
 
 _state = {"depth": 0, "owner": None, "previous": {}, "received": [], "interruptible": 0,
-          "first_at": None}
+          "polled": 0, "first_at": None}
 
 
 def _handler(signum, frame) -> None:
@@ -47,7 +51,8 @@ def _handler(signum, frame) -> None:
     if not repeat:
         _state["received"].append(signal.Signals(signum).name)
         _state["first_at"] = _state["first_at"] or now
-    if _state["interruptible"] > 0 or (len(_state["received"]) > 1 and not repeat):
+    at_once = _state["interruptible"] > 0 and not _state["polled"]
+    if at_once or (len(_state["received"]) > 1 and not repeat):
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -98,6 +103,27 @@ def interruptible() -> Iterator[None]:
         yield
     finally:
         _state["interruptible"] -= 1
+
+
+@contextlib.contextmanager
+def polled() -> Iterator[None]:
+    """Inside :func:`interruptible`, let the code inside take a stop request by :func:`check`.
+
+    For a wait that looks at its workers every fraction of a second: a first signal is only
+    recorded, and the wait's next :func:`check` raises the KeyboardInterrupt (a second signal
+    still raises at once).
+    """
+    _state["polled"] += 1
+    try:
+        yield
+    finally:
+        _state["polled"] -= 1
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if a stop request was received inside :func:`interruptible`."""
+    if _state["interruptible"] and _state["received"]:
+        raise KeyboardInterrupt(_state["received"][0])
 
 
 def requested() -> str | None:

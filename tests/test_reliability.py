@@ -5,6 +5,7 @@ docs/errors.md lists every class of bad input with its message; each class has a
 that checks the error type and that the message names the field.
 """
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -500,3 +501,36 @@ def test_progress_in_a_log_is_a_line_per_tenth(capsys):
     t = bar(10, "rccd", "eval", stream=Terminal())
     assert isinstance(t, tqdm)
     t.close()
+
+
+def test_a_polled_wait_takes_a_signal_at_its_next_look_not_inside_a_finalizer(monkeypatch):
+    """A signal that arrives while a finalizer runs, during a pool's
+    wait: inside ``signals.polled`` it is only recorded and the wait's ``check`` raises it;
+    raised at once, the finalizer would have swallowed it (an 'Exception ignored' traceback
+    on stderr, the run's one flaky failure)."""
+    ignored = []
+    monkeypatch.setattr(sys, "unraisablehook", ignored.append)
+
+    class SignalledWhileCollected:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)  # the handler runs here, inside the finalizer
+
+    for polled in (True, False):
+        ignored.clear()
+        with signals.handled(), signals.interruptible():
+            wait = signals.polled() if polled else contextlib.nullcontext()
+            try:
+                with wait:
+                    SignalledWhileCollected()  # dropped at once: its finalizer runs
+                    signals.check()
+                raised = None
+            except KeyboardInterrupt as exc:
+                raised = str(exc)
+            finally:
+                signals.clear()
+        if polled:
+            assert raised == "SIGTERM" and not ignored
+        else:  # what the pool's wait did before: the finalizer swallows it
+            assert len(ignored) == 1 and ignored[0].exc_type is KeyboardInterrupt
+            assert raised == "SIGTERM"  # (check() still finds the request)

@@ -13,6 +13,7 @@ import os
 import uuid
 from concurrent import futures as cf
 
+from ccd import signals
 from ccd.errors import CCDError
 from ccd.parallel.interface import _POLL_S, Executor, require_dask
 from ccd.parallel.worker import _call, _call_args
@@ -85,8 +86,10 @@ class FuturesExecutor(Executor):
         fs = [self.inner.submit(_call, fn, ctx, item) for item in items]
         try:
             pending = set(fs)
-            while pending:
-                _, pending = cf.wait(pending, timeout=_POLL_S)
+            with signals.polled():
+                while pending:
+                    signals.check()
+                    _, pending = cf.wait(pending, timeout=_POLL_S)
         except KeyboardInterrupt:
             for f in fs:
                 f.cancel()
@@ -147,12 +150,14 @@ class DaskExecutor(Executor):
                                  key=f"ccd-{getattr(fn, '__name__', 'task')}-{tag}-{i}")
               for i, item in enumerate(items)]
         try:
-            while True:
-                try:
-                    self._distributed.wait(fs, timeout=_POLL_S)
-                    break
-                except TimeoutError:
-                    continue
+            with signals.polled():
+                while True:
+                    signals.check()
+                    try:
+                        self._distributed.wait(fs, timeout=_POLL_S)
+                        break
+                    except TimeoutError:
+                        continue
         except KeyboardInterrupt:
             self.client.cancel(fs)
             raise

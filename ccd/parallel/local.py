@@ -16,6 +16,7 @@ import time
 from concurrent import futures as cf
 from dataclasses import dataclass
 
+from ccd import signals
 from ccd.errors import CCDError
 from ccd.parallel.context import Context
 from ccd.parallel.interface import _POLL_S, Executor
@@ -183,19 +184,28 @@ class LocalPool(Executor):
                     out.append(on_error(exc, item))
             return out
         self._ensure_pool(context)
-        from ccd import signals
         workers = list(getattr(self._pool, "_pool", []))  # the processes of this block
         t0 = time.perf_counter()
         task = functools.partial(_call_local, fn, self._pool_key)
         if on_error is not None:
             task = functools.partial(_guarded, task)
         pending = self._pool.map_async(task, items, chunksize=1)
+        with signals.polled():
+            out = self._wait(pending, workers, t0)
+        if on_error is None:
+            return out
+        return [on_error(v.exc, item) if isinstance(v, _Failed) else v
+                for v, item in zip(out, items, strict=True)]
+
+    def _wait(self, pending, workers, t0: float) -> list:
+        """Return the block's results, looking at workers and stop requests every _POLL_S."""
         lost_at = None
         while True:
+            signals.check()
             try:
                 out = pending.get(timeout=_POLL_S)
                 self._longest = max(self._longest, time.perf_counter() - t0)
-                break
+                return out
             except mp.TimeoutError:
                 dead = [w for w in workers if w.exitcode is not None]
                 if not dead:
@@ -205,10 +215,6 @@ class LocalPool(Executor):
                     how = _ended(dead[0].exitcode)
                     signals.request(f"worker process {dead[0].pid} ended ({how})")
                     raise KeyboardInterrupt(how) from None
-        if on_error is None:
-            return out
-        return [on_error(v.exc, item) if isinstance(v, _Failed) else v
-                for v, item in zip(out, items, strict=True)]
 
     def _close_pool(self) -> None:
         """End the workers, whatever state they are in.
