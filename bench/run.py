@@ -152,59 +152,40 @@ def rmpc(out: dict) -> None:
     both = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     mission = Evaluator(problem, RCCDOptions.of(tube="mission"))
     assert ev.evaluate(both).feasible and mission.evaluate(both).feasible  # noqa: S101
-    numpy_margins = NumpyMargins(mission)
+    numpy_margins = Evaluator(problem, RCCDOptions.of(tube="mission", tube_kernel=False))
     times = alternating({"horizon": ev, "mission": mission, "numpy": numpy_margins}, both)
     out["inner_eval_horizon_s"], out["inner_eval_mission_s"] = times["horizon"], times["mission"]
     out["inner_eval_mission_over_horizon"] = (out["inner_eval_mission_s"]
                                               / out["inner_eval_horizon_s"])
+    out["inner_eval_mission_tube_kernel"] = mission.controller.tube_kernel
     out["inner_eval_mission_numpy_margins_s"] = times["numpy"]
     out["inner_eval_mission_numpy_margins_over_horizon"] = times["numpy"] / times["horizon"]
     tube_margins(out, mission, both)
 
 
-class NumpyMargins:
-    """An evaluator whose mission-tube margins are numpy's (ccd.control.tube.tube_terms
-    without the compiled kernel) while it evaluates: the kernel's gain, side by side."""
-
-    def __init__(self, ev):
-        self.ev = ev
-
-    def evaluate(self, z, **kw):
-        import ccd.control.rmpc as rmpc
-        import ccd.control.tube_steps as tube_steps
-        saved = rmpc.terms_kernel, tube_steps.terms_kernel
-        rmpc.terms_kernel = tube_steps.terms_kernel = lambda compile: None
-        try:
-            return self.ev.evaluate(z, **kw)
-        finally:
-            rmpc.terms_kernel, tube_steps.terms_kernel = saved
-
-
 def tube_margins(out: dict, mission, z: np.ndarray) -> None:
-    """The margins and shifts of a mission's 100 tubes (as its steps met them), by the
-    compiled kernel and by numpy: microseconds a step, alternating (medians of 9)."""
-    import ccd.control.tube_steps as tube_steps
-    from ccd.control.tube import terms_kernel, tube_terms
-    kernel = terms_kernel(True)
+    """The margins and shifts of a mission's tubes (Z and H as its steps met them, copied),
+    by the compiled kernel and by numpy: microseconds a step, alternating (medians of 9)."""
+    from ccd.control.tube import Tube, terms_kernel, tube_terms
+    kernel = terms_kernel(mission.controller.tube_kernel)
     if kernel is None:
         return
-    seen, real = [], tube_steps.terms_kernel
+    seen = []
 
-    def recording(compile):
-        def record(Z, H, margin, shift):
-            seen.append((np.asfortranarray(Z), H))
-            return kernel(Z, H, margin, shift)
-        return record
-    tube_steps.terms_kernel = recording
+    def record(Z, tube, out=None, work=None, kernel=None):
+        seen.append((np.array(Z, order="F"), tube.H))
+        return tube_terms(Z, tube, out, work, kernel)
+    import ccd.control.tube_steps as tube_steps
+    tube_steps.tube_terms = record
     try:
         mission.evaluate(z)
     finally:
-        tube_steps.terms_kernel = real
-    from ccd.control.tube import Tube
+        tube_steps.tube_terms = tube_terms
     tubes = [(Z, Tube(H, mission.problem.n_x)) for Z, H in seen]
     n_rows = tubes[0][0].shape[0]
     res = (np.empty(n_rows), np.empty(n_rows))
-    work = (np.empty(400 * n_rows), np.ones(400))
+    most = max(t.H.shape[1] for _, t in tubes)
+    work = (np.empty(most * n_rows), np.ones(most))
     runs = {"kernel": lambda: [tube_terms(Z, t, res, kernel=kernel) for Z, t in tubes],
             "numpy": lambda: [tube_terms(Z, t, res, work) for Z, t in tubes]}
     times = {key: [] for key in runs}
@@ -215,6 +196,7 @@ def tube_margins(out: dict, mission, z: np.ndarray) -> None:
             times[key].append((time.perf_counter() - t0) / len(tubes) * 1e6)
     for key, v in times.items():
         out[f"tube_terms_{key}_us"] = statistics.median(v)
+    out["tube_terms_steps"] = len(tubes)
     out["tube_terms_mean_generators"] = float(np.mean([t.n_g for _, t in tubes]))
 
 

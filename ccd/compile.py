@@ -25,6 +25,7 @@ and the effective value is recorded in a result's ``stats["options"]``
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
 import importlib.util
 import logging
 import os
@@ -32,6 +33,8 @@ import shutil
 import subprocess
 import sysconfig
 import tempfile
+import threading
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from types import ModuleType
@@ -67,6 +70,49 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("CCD_CACHE", Path.home() / ".cache" / "ccd"))
 
 
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def _in_cache(so: Path, build: Callable[[Path], None]) -> tuple[Path, bool]:
+    """Return the library ``so`` of the cache, built by ``build(path)`` if it is not there whole.
+
+    Whole means: beside it, its digest (``so`` + ``.sha256``), written after it, matches its
+    bytes. A library cut short (a power loss before the disk had it, a partial copy of a
+    cache) would otherwise be loaded and crash the process (a bus error) instead of failing.
+    Both files are built under temporary names in the cache's directory, synced, then renamed
+    (parallel workers and later runs see them whole or not at all). Also returns whether it
+    was built now.
+    """
+    side = so.with_name(so.name + ".sha256")
+    if so.exists() and side.exists() and side.read_text().strip() == _digest(so):
+        return so, False
+    so.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+        out, out_side = Path(tmp) / so.name, Path(tmp) / side.name
+        build(out)
+        _fsync(out)
+        out_side.write_text(_digest(out) + "\n")
+        _fsync(out_side)
+        os.replace(out, so)
+        os.replace(out_side, side)
+    return so, True
+
+
+def _run_compiler(argv: list[str]) -> None:
+    """Run the compiler; on failure, raise with the end of what it printed."""
+    try:
+        subprocess.run(argv, check=True, capture_output=True, text=True, timeout=600)
+    except subprocess.CalledProcessError as exc:
+        tail = " | ".join((exc.stderr or "").strip().splitlines()[-3:])
+        raise subprocess.SubprocessError(f"{Path(argv[0]).name} failed: {tail}") from exc
+
+
 def compiled(fn: ca.Function) -> ca.Function:
     """Return ``fn`` compiled to C and loaded from the cache (``fn`` itself if not possible).
 
@@ -85,19 +131,16 @@ def compiled(fn: ca.Function) -> ca.Function:
         return merged(fn)
     key = hashlib.sha256(RECIPE + fn.serialize().encode()).hexdigest()[:20]
     name = f"{fn.name()}_{key}"
+
+    def build(out: Path) -> None:
+        cg = ca.CodeGenerator(f"{name}.c")
+        cg.add(merged(fn))
+        cg.generate(str(out.parent) + os.sep)
+        _run_compiler([cc, "-O1", "-shared", "-fPIC", str(out.parent / f"{name}.c"), "-o",
+                       str(out)])
     try:
-        cache = _cache_dir()
-        so = cache / f"{name}.so"
-        if not so.exists():
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                cg = ca.CodeGenerator(f"{name}.c")
-                cg.add(merged(fn))
-                cg.generate(tmp + os.sep)
-                out = Path(tmp) / f"{name}.so"
-                subprocess.run([cc, "-O1", "-shared", "-fPIC", str(Path(tmp) / f"{name}.c"),
-                                "-o", str(out)], check=True, capture_output=True, timeout=600)
-                os.replace(out, so)
+        so, built = _in_cache(_cache_dir() / f"{name}.so", build)
+        if built:
             log.info("compiled %s to %s", fn.name(), so)
         return ca.external(fn.name(), str(so))
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
@@ -109,16 +152,16 @@ def compiled(fn: ca.Function) -> ca.Function:
 # the interpreter's ABI tag and header path): gcc -O2, the vector paths chosen at run time by
 # the sources themselves (no -march: a cache may be shared by machines of different CPUs).
 EXTENSION_RECIPE = b"ext;-O2"
+_EXTENSION_LOCK = threading.Lock()  # threads of one process build and load a module once
 
 
-@cache
 def compiled_extension(source: str) -> ModuleType | None:
     """Return the CPython extension built from the C file ``source`` of ccd, or None.
 
     Built once per source, interpreter and recipe into the cache (as :func:`compiled`'s
-    libraries: a temporary name, then renamed) and loaded from there; cached in the process
-    too (a compiled module is a constant of the installation). None, with a warning in the
-    log, when there is no C compiler or no Python headers, or the build fails: the callers
+    libraries) and loaded from there; kept for the process (a compiled module is a constant
+    of the installation). None, with a warning in the log that says why, when there is no C
+    compiler or no Python headers, or the source cannot be read, built or loaded: the callers
     then take their numpy path.
 
     Parameters
@@ -127,36 +170,45 @@ def compiled_extension(source: str) -> ModuleType | None:
         The C file's path relative to the package (``"control/tube_kernel.c"``). It defines
         its module's init function as ``PyInit_`` + the ``MODULE_SYMBOL`` macro.
     """
+    with _EXTENSION_LOCK:
+        return _extension(source)
+
+
+@cache
+def _extension(source: str) -> ModuleType | None:
     cc = compiler_available()
-    path = Path(__file__).parent / source
     include = sysconfig.get_paths()["include"]
-    if cc is None or not (Path(include) / "Python.h").exists():
-        log.warning("no C compiler or Python headers: %s runs in numpy", source)
+    if cc is None:
+        log.warning("no C compiler ($CC, cc or gcc): %s runs in numpy", source)
         return None
-    suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
-    text = path.read_bytes()
-    key = hashlib.sha256(EXTENSION_RECIPE + suffix.encode() + include.encode()
-                         + text).hexdigest()[:20]
-    symbol = f"{path.stem}_{key}"
+    if not (Path(include) / "Python.h").exists():
+        log.warning("no Python headers (%s/Python.h): %s runs in numpy", include, source)
+        return None
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     try:
-        cache_dir = _cache_dir()
-        so = cache_dir / f"{symbol}{suffix}"
-        if not so.exists():
-            cache_dir.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:
-                out = Path(tmp) / so.name
-                subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{include}",
-                                f"-DMODULE_SYMBOL={symbol}", f'-DMODULE_NAME="{symbol}"',
-                                str(path), "-o", str(out), "-lm"],
-                               check=True, capture_output=True, timeout=600)
-                os.replace(out, so)
+        text = (Path(__file__).parent / source).read_bytes()
+        key = hashlib.sha256(EXTENSION_RECIPE + suffix.encode() + include.encode()
+                             + text).hexdigest()[:20]
+        symbol = f"{Path(source).stem}_{key}"
+        path = Path(__file__).parent / source
+
+        def build(out: Path) -> None:
+            _run_compiler([cc, "-O2", "-shared", "-fPIC", f"-I{include}",
+                           f"-DMODULE_SYMBOL={symbol}", f'-DMODULE_NAME="{symbol}"', str(path),
+                           "-o", str(out), "-lm"])
+        so, built = _in_cache(_cache_dir() / f"{symbol}{suffix}", build)
+        if built:
             log.info("compiled %s to %s", source, so)
+    except (OSError, subprocess.SubprocessError) as exc:
+        log.warning("could not compile %s (%s): it runs in numpy", source, exc)
+        return None
+    try:
         spec = importlib.util.spec_from_file_location(symbol, so)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         return module
-    except (OSError, ImportError, subprocess.SubprocessError) as exc:
-        log.warning("could not compile %s (%s): it runs in numpy", source, exc)
+    except (OSError, ImportError) as exc:
+        log.warning("could not load %s (%s): it runs in numpy", so, exc)
         return None
 
 

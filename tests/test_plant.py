@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import given
 
 import ccd
@@ -114,6 +115,60 @@ def test_compiled_function_matches_and_falls_back(tmp_path, monkeypatch, maps):
     vm = compiled(maps["F"])  # a broken compiler: the VM function (merged), a warning
     assert vm.is_a("SXFunction") and np.array_equal(np.array(vm(*args)),
                                                    np.array(maps["F"](*args)))
+
+
+def test_a_library_cut_short_in_the_cache_is_rebuilt_not_loaded(tmp_path, monkeypatch, maps):
+    """A cached library whose bytes do not match its digest (a power loss, a partial copy
+    of a cache) is rebuilt: loading it would crash the process (a bus error). The same for
+    the extensions of ccd's own C, which also say why they fall back to numpy."""
+    import logging
+
+    from ccd import compile as cc
+    if cc.compiler_available() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("CCD_CACHE", str(tmp_path))
+    cc.compiled(maps["F"])
+    (so,) = tmp_path.glob("*.so")
+    whole = so.read_bytes()
+    assert (tmp_path / (so.name + ".sha256")).read_text().strip() == cc._digest(so)
+    so.write_bytes(whole[:3000])  # cut short
+    x = np.array([0.3, 0.1, 47.0, 35.0, 30.0])
+    args = (x, np.array([0.003, 0.15]), PROBLEM.d_nominal[0], np.array([5.0, 5.0, 25.0, 4.5]))
+    again = cc.compiled(maps["F"])
+    assert so.read_bytes() == whole or cc._digest(so) == (
+        tmp_path / (so.name + ".sha256")).read_text().strip()
+    assert np.array_equal(np.array(again(*args)), np.array(maps["F"](*args)))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith("tmp")]  # no leftovers
+    # ccd's own C: a source that is not there is a warning and numpy, not an exception
+    monkeypatch.setattr(logging.getLogger("ccd"), "propagate", True)
+    assert cc.compiled_extension("control/no_such_kernel.c") is None
+    built = cc._in_cache(tmp_path / "x.so", lambda out: out.write_bytes(b"one"))
+    assert built == (tmp_path / "x.so", True)
+    assert cc._in_cache(tmp_path / "x.so", lambda out: out.write_bytes(b"two"))[1] is False
+    (tmp_path / "x.so").write_bytes(b"on")  # cut short: built again
+    assert cc._in_cache(tmp_path / "x.so", lambda out: out.write_bytes(b"two"))[1] is True
+    assert (tmp_path / "x.so").read_bytes() == b"two"
+
+
+def test_threads_that_ask_for_an_extension_at_once_get_one_module(tmp_path, monkeypatch):
+    """The first use from several threads (an executor's threads) builds and loads once."""
+    import concurrent.futures as cf
+
+    from ccd import compile as cc
+    if cc.compiler_available() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("CCD_CACHE", str(tmp_path))
+    cc._extension.cache_clear()
+    try:
+        with cf.ThreadPoolExecutor(4) as pool:
+            modules = list(pool.map(lambda _: cc.compiled_extension("control/tube_kernel.c"),
+                                    range(4)))
+        if modules[0] is None:
+            pytest.skip("no Python headers")
+        assert all(m is modules[0] for m in modules)
+        assert len(list(tmp_path.glob("tube_kernel_*"))) == 2  # the module and its digest
+    finally:
+        cc._extension.cache_clear()
 
 
 @given(dual_tank_points(ccd.problems.get("dual_tank")))

@@ -421,11 +421,12 @@ def test_unrolled_steps_give_the_step_by_step_bits(dual_tank, pump):
 
 
 def test_mission_tube_steps_give_the_step_by_step_bits(dual_tank, pump):
-    """The mission tube's steps as two calls a step with the tube in numpy between
+    """The mission tube's steps as two calls a step with the tube's terms between
     (ccd.control.tube_steps) against the controller's step one at a time: the same
-    evaluations bit for bit, feasible or failing at any step, on the dual tank, with the
-    curvature box, with a load of zero width (it adds no generator), on a one-input plant with
-    a path row and on one with a terminal row."""
+    evaluations bit for bit, feasible or failing at any step, on the dual tank (its margins
+    by the compiled kernel and by numpy), with the curvature box, with a load of zero width
+    (it adds no generator), on a one-input plant with a path row and on one with a terminal
+    row."""
     import tests.certify_plants as cp
     from ccd.methods.evaluation import Evaluator, decision_bounds
     from ccd.methods.rccd import RCCDOptions
@@ -437,6 +438,7 @@ def test_mission_tube_steps_give_the_step_by_step_bits(dual_tank, pump):
     feasible = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     cases = ((dual_tank, {}, feasible, 0.2, 10), (dual_tank, {"curvature": True}, feasible,
                                                     0.1, 4),
+             (dual_tank, {"tube_kernel": False}, feasible, 0.2, 4),  # numpy's margins
              (narrow, {}, feasible, 0.1, 4), (pump, {}, None, 1.0, 8),
              (terminal, {}, None, 1.0, 8))
     for problem, extra, centre, spread, n in cases:

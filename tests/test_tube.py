@@ -180,19 +180,34 @@ def _kernel_module():
     return module
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 11), st.integers(1, 9), st.integers(0, 21), st.sampled_from("FCS"),
+def _layout(a: np.ndarray, layout: str) -> np.ndarray:
+    """The same values as ``a`` in another memory layout."""
+    if layout == "F":
+        return np.asfortranarray(a)
+    if layout == "strided":  # every other column of a wider array
+        wide = np.zeros((a.shape[0], 2 * a.shape[1]))
+        wide[:, ::2] = a
+        return wide[:, ::2]
+    if layout == "reversed":  # negative strides on both axes
+        return np.ascontiguousarray(a[::-1, ::-1])[::-1, ::-1]
+    return np.ascontiguousarray(a)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 11), st.integers(1, 9), st.integers(0, 21),
+       st.sampled_from(["C", "F", "strided", "reversed"]), st.booleans(),
        st.integers(0, 2**32 - 1))
-def test_margin_kernel_is_numpy_s_margins_to_rounding(n_rows, n_h, n_g, layout, seed):
+def test_margin_kernel_is_numpy_s_margins_to_rounding(n_rows, n_h, n_g, layout, padded, seed):
     """The kernel's margins and shifts against numpy's (tube_terms without a kernel), on row
-    counts around its tiles of four and generator counts around its lanes, for Z in column,
-    row and strided layouts; its vector and plain paths give the same bits."""
+    counts around its tiles of four and generator counts around its lanes, for Z in any
+    layout and H with padded rows; its vector and plain paths give the same bits."""
     module = _kernel_module()
     rng = np.random.default_rng(seed)
-    Z = rng.standard_normal((n_rows, 2 * n_h))[:, ::2] if layout == "S" else np.asarray(
-        rng.standard_normal((n_rows, n_h)), order=layout)
+    Z = _layout(rng.standard_normal((n_rows, n_h)), layout)
     H = rng.standard_normal((n_h, 1 + n_g))
     H[:, rng.random(1 + n_g) < 0.2] = 0.0  # exact zeros (a column Phi maps to zero)
+    if padded:  # rows further apart than their length
+        H = np.hstack([H, np.full((n_h, 3), np.nan)])[:, :1 + n_g]
     tube = Tube(H, n_h)
     margin, shift = tube_terms(Z, tube, kernel=module.terms)
     ref_margin, ref_shift = tube_terms(Z, tube)
@@ -206,49 +221,77 @@ def test_margin_kernel_is_numpy_s_margins_to_rounding(n_rows, n_h, n_g, layout, 
     assert np.array_equal(plain[0], margin) and np.array_equal(plain[1], shift)
 
 
+def test_margin_kernel_propagates_nan_and_inf_as_numpy():
+    """A NaN or infinite entry makes the same rows NaN or infinite as numpy's terms."""
+    module = _kernel_module()
+    rng = np.random.default_rng(3)
+    for bad in (np.nan, np.inf, -np.inf):
+        for where in ("Z", "G", "c"):
+            Z, H = rng.standard_normal((9, 5)), rng.standard_normal((5, 14))
+            if where == "Z":
+                Z[4, 2] = bad
+            else:
+                H[1, 6 if where == "G" else 0] = bad
+            m, s = np.empty(9), np.empty(9)
+            module.terms(Z, H, m, s)
+            with np.errstate(invalid="ignore"):
+                rm, rs = tube_terms(Z, Tube(H, 5))
+            for got, ref in ((m, rm), (s, rs)):
+                assert np.array_equal(np.isnan(got), np.isnan(ref)), (bad, where)
+                assert np.array_equal(np.isinf(got), np.isinf(ref)), (bad, where)
+
+
 def test_margin_kernel_refuses_what_it_cannot_read():
-    """Wrong dtype, rank, shapes or a non-contiguous H: a one-line error naming the inputs."""
+    """Wrong dtype, rank, shapes, H not in rows, outputs that overlap: a one-line error that
+    names the field, what it got and what was expected."""
     import pytest
     module = _kernel_module()
     Z, H, m, s = np.ones((3, 2)), np.ones((2, 4)), np.empty(3), np.empty(3)
     module.terms(Z, H, m, s)
     assert np.array_equal(m, [6.0] * 3) and np.array_equal(s, [2.0] * 3)
-    for args, error, text in (((Z.astype(np.float32), H, m, s), TypeError, "Z must be"),
-                              ((Z, H[0], m, s), TypeError, "H must be"),
-                              ((Z, np.ones((3, 4)), m, s), ValueError, "Z (3, 2), H (3, 4)"),
-                              ((Z, H[:, ::2], m, s), ValueError, "contiguous rows"),
-                              ((Z, H, np.empty(2), s), ValueError, "margin (2,), shift (3,)"),
-                              ((Z, H, m), TypeError, "expected 4 arguments")):
+    module.terms(Z, np.ones((2, 1))[:, ::5], m, s)  # one column: its stride is not read
+    ro = np.empty(3)
+    ro.setflags(write=False)
+    for args, error, text in (
+            ((Z.astype(np.float32), H, m, s), TypeError, "Z is a 2-d array of format 'f'"),
+            ((Z, H[0], m, s), TypeError, "H is a 1-d array"),
+            (([1.0], H, m, s), TypeError, "Z (list) is not usable"),
+            ((Z, H, ro, s), TypeError, "margin (numpy.ndarray) is not usable: buffer source "
+                                        "array is read-only"),
+            ((Z, np.ones((3, 4)), m, s), ValueError, "H has shape (3, 4) for Z of shape (3, 2)"),
+            ((Z, H[:, ::2], m, s), ValueError, "H's columns are 16 bytes apart"),
+            ((Z, H, np.empty(2), s), ValueError, "margin has length 2; expected 3"),
+            ((Z, H, m, m), ValueError, "shift overlaps margin"),
+            ((Z, H, H[0, :3], s), ValueError, "margin overlaps H"),
+            ((Z, H, m), TypeError, "3 arguments given; expected 4")):
         with pytest.raises(error) as info:
             module.terms(*args)
         assert text in str(info.value) and "\n" not in str(info.value), str(info.value)
-    with pytest.raises(ValueError, match="read-only"):
-        H.setflags(write=False)
-        module.terms(Z, H, m, H[0, :3])  # an output that cannot be written
 
 
-def test_a_controller_takes_the_kernel_only_when_compiling(dual_tank, monkeypatch):
-    """compile=True: the mission tube's margins by the kernel; compile=False: by numpy (the
-    same numbers to rounding, so both evaluations agree on this design)."""
-    _kernel_module()
+def test_a_controller_keeps_to_its_tube_kernel_option(dual_tank, monkeypatch):
+    """tube_kernel resolved once per controller (None: the kernel where compile is on), used
+    by its step and its fast path alike; the two ways give the same numbers to rounding;
+    True where the kernel cannot be had is a one-line error, before any step."""
+    import pytest
+
     import ccd.control.tube as tube_module
-    calls = []
-    real = tube_module.terms_kernel
-
-    def spy(compile):
-        calls.append(compile)
-        return real(compile)
-    monkeypatch.setattr(tube_module, "terms_kernel", spy)
-    import ccd.control.rmpc as rmpc
-    import ccd.control.tube_steps as tube_steps
-    monkeypatch.setattr(rmpc, "terms_kernel", spy)
-    monkeypatch.setattr(tube_steps, "terms_kernel", spy)
+    from ccd.control.rmpc_options import resolve_tube_kernel
+    from ccd.errors import CCDError
+    _kernel_module()
     z = np.array([5.0, 5.0, 26.967, 5.0, 0.60, 0.30, 47.5, 30.0, 28.0, 0.005, 0.1])
     runs = {}
-    for compile in (True, False):
-        calls.clear()
-        ev = Evaluator(dual_tank, RCCDOptions.of(tube="mission", compile=compile))
-        runs[compile] = ev.evaluate(z, record=True)
-        assert calls and set(calls) == {compile}
-    assert runs[True].feasible and runs[False].feasible
-    assert np.allclose(runs[True].x, runs[False].x, rtol=1e-9, atol=1e-12)
+    for value, compile, expected in ((None, True, True), (None, False, False),
+                                     (True, False, True), (False, True, False)):
+        ev = Evaluator(dual_tank, RCCDOptions.of(tube="mission", compile=compile,
+                                                 tube_kernel=value))
+        assert ev.controller.tube_kernel is expected
+        runs[value, compile] = ev.evaluate(z, record=True)
+    assert all(r.feasible for r in runs.values())
+    assert np.allclose(runs[None, True].x, runs[False, True].x, rtol=1e-9, atol=1e-12)
+    assert not resolve_tube_kernel(RMPCOptions(tube="horizon", tube_kernel=True))
+    monkeypatch.setattr(tube_module, "kernel_status", lambda: "this CPU has no AVX2")
+    assert not resolve_tube_kernel(RMPCOptions(tube="mission"))
+    with pytest.raises(CCDError) as info:
+        RobustMPC(dual_tank, RMPCOptions(tube="mission", tube_kernel=True))
+    assert "option tube_kernel = True, but this CPU has no AVX2" in str(info.value)

@@ -25,7 +25,7 @@ from ccd.control.fused import FusedStep
 from ccd.control.gain import RANK_TOL, RICCATI_TOL, LQRGain
 from ccd.control.protocol import StepOutcome, register_controller
 from ccd.control.qp import DUAL_ACTIVE_SET, STATELESS, QPSolver, RobustQP, conic_function
-from ccd.control.rmpc_options import RMPCOptions, resolve_compile
+from ccd.control.rmpc_options import RMPCOptions, resolve_compile, resolve_tube_kernel
 from ccd.control.rows import (
     plan_linearizations,
     row_groups,
@@ -98,6 +98,8 @@ class RobustMPC:
         self.problem, self.options = problem, opt
         self.plant = plant or SampledPlant(problem)
         self.compile = resolve_compile(opt.compile)
+        # the mission tube's margins: the compiled kernel (built here, before any step) or numpy
+        self.tube_kernel = resolve_tube_kernel(opt)
         self.N = opt.horizon
         self.lin = Packed(self.plant.lin, compile=self.compile)
         self.F_step = Packed(self.plant.F, compile=self.compile)
@@ -247,7 +249,7 @@ class RobustMPC:
             if state.tube is not None and state.tube.n_g:
                 # the tightened bounds are affine in the tube's margin and shift
                 t_margin, t_shift = tube_terms(fused.Z, state.tube,
-                                                kernel=terms_kernel(self.compile))
+                                                kernel=terms_kernel(self.tube_kernel))
                 lba = lba + (t_margin - t_shift) / self.rows.scale
                 uba = uba - (t_margin + t_shift) / self.rows.scale
             A, lba, uba, gap = self.qp.qp_rows(fused.a, lba, uba)
@@ -257,7 +259,7 @@ class RobustMPC:
             args = make_args()
             if state.tube is not None and state.tube.n_g:
                 t_margin, t_shift = tube_terms(np.hstack(self.qp.tube_maps(args)), state.tube,
-                                                kernel=terms_kernel(self.compile))
+                                                kernel=terms_kernel(self.tube_kernel))
             A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                                self.rows.ub, t_margin, t_shift)
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
@@ -346,7 +348,7 @@ class RobustMPC:
             fn = (UnrolledSteps(fused, qp_fn, qp.H, self.F_step.fn, sizes, self.compile)
                   if self._unrollable else
                   TubeSteps(fused, qp_fn, qp.H, self.F_step.fn, self.rows.scale, sizes,
-                            self.compile))
+                            self.compile, self.tube_kernel))
             self._unrolled[dec.n_controllable] = fn
         if self._unrollable:
             return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,

@@ -1,4 +1,4 @@
-"""Options of the robust MPC (``controller.*``) and the effective ``compile`` value.
+"""Options of the robust MPC (``controller.*``), the effective ``compile`` and ``tube_kernel``.
 
 One frozen dataclass, validated by ``ccd.options`` before any work starts (types, ranges) and
 by :meth:`RMPCOptions.check` (back-offs, weights); ``ccd.control.rmpc`` uses it.
@@ -14,11 +14,11 @@ import numpy as np
 
 from ccd.control.protocol import ControllerOptions
 from ccd.control.rows import row_groups
-from ccd.errors import ProblemDefinitionError, unknown_name
+from ccd.errors import CCDError, ProblemDefinitionError, unknown_name
 from ccd.model.problem import Problem
 from ccd.options import option
 
-__all__ = ["RMPCOptions", "resolve_compile"]
+__all__ = ["RMPCOptions", "resolve_compile", "resolve_tube_kernel"]
 
 
 def resolve_compile(value: bool | None) -> bool:
@@ -30,6 +30,31 @@ def resolve_compile(value: bool | None) -> bool:
     if value is None:
         return default_compile()
     return bool(value) and compiler_available() is not None
+
+
+def resolve_tube_kernel(options: RMPCOptions) -> bool:
+    """Return whether the mission tube's margins come from the compiled kernel, in effect.
+
+    False with the horizon tube (it has no margins to compute). None: when ``compile`` is in
+    effect and the kernel builds here with its vector path (``ccd.control.tube``); True: the
+    kernel or an error; False: numpy's.
+
+    Raises
+    ------
+    CCDError
+        ``tube_kernel=True`` where the kernel cannot be built or has no vector path (a
+        worker told to compute as its parent does, on a machine that cannot).
+    """
+    if options.tube != "mission" or options.tube_kernel is False:
+        return False
+    from ccd.control.tube import kernel_status
+    status = kernel_status()
+    if options.tube_kernel is None:
+        return status is None and resolve_compile(options.compile)
+    if status is not None:
+        raise CCDError(f"option tube_kernel = True, but {status}; expected a machine where "
+                       "it builds (or tube_kernel = False: numpy's margins)")
+    return True
 
 
 @dataclass(frozen=True)
@@ -87,7 +112,18 @@ class RMPCOptions(ControllerOptions):
         Compile the per-step CasADi functions to C (cached on disk, ``ccd.compile``).
         Default None: when a C compiler is found, unless the environment sets
         ``CCD_COMPILE=0`` (which changes this default only); the effective value is recorded
-        in a result's ``stats["options"]``.
+        in a result's ``stats["options"]``. The CasADi functions give the same bits compiled
+        or not; the mission tube's margins follow ``tube_kernel``.
+    tube_kernel : bool, optional
+        With ``tube="mission"``: compute each step's margins and shifts by the compiled kernel
+        (``ccd/control/tube_kernel.c``, built into the same cache at first use; one pass, no
+        product matrix: a mission-tube evaluation about 12 % faster, docs/performance.md)
+        instead of numpy's product and sums. The two differ in the last bits (sums in another
+        order), so a run keeps to one: the effective value is recorded in
+        ``stats["options"]``, compared on ``resume``, and given to workers. Default None: the
+        kernel where ``compile`` is in effect and the kernel builds with its vector path
+        (AVX2 and FMA; elsewhere numpy's is faster); True: the kernel, or an error where it
+        cannot be had; False: numpy's.
     """
 
     horizon: int = option(10, lo=1)
@@ -101,6 +137,7 @@ class RMPCOptions(ControllerOptions):
     curvature: bool = False
     backoff: Mapping[str, float | tuple[float, float]] | None = None
     compile: bool | None = None
+    tube_kernel: bool | None = None
     linearization: Literal["step", "trajectory"] = "step"
     output_cost: Mapping[str, float] | None = None
 

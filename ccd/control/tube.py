@@ -17,8 +17,8 @@ import numpy as np
 
 from ccd.compile import compiled_extension
 
-__all__ = ["Tube", "empty_tube", "tube_terms", "terms_kernel", "propagate", "hessians_function",
-           "curvature_box"]
+__all__ = ["Tube", "empty_tube", "tube_terms", "terms_kernel", "kernel_status", "propagate",
+           "hessians_function", "curvature_box"]
 
 
 class Tube(NamedTuple):
@@ -65,18 +65,33 @@ def empty_tube(n_x: int, n_u: int) -> Tube:
     return Tube(H, n_x)
 
 
-def terms_kernel(compile: bool) -> Callable | None:
-    """Return the compiled margins-and-shifts kernel (``compile`` asked and built), or None.
+_KERNEL = "control/tube_kernel.c"
+
+
+def kernel_status() -> str | None:
+    """Return None where the margin kernel can be used here, else why not (one phrase)."""
+    module = compiled_extension(_KERNEL)
+    if module is None:
+        return ("the margin kernel could not be built (no C compiler or Python headers, or "
+                "the build failed: the log says)")
+    if not module.has_vector():
+        return "this CPU has no AVX2 and FMA (the margin kernel's vector path)"
+    return None
+
+
+def terms_kernel(use: bool) -> Callable | None:
+    """Return the compiled margins-and-shifts kernel if ``use`` (``resolve_tube_kernel``).
 
     ``kernel(Z, H, margin, shift)`` writes what :func:`tube_terms` returns into ``margin``
-    and ``shift``, summing each product as it is made (no product matrix: about twice as
-    fast, and the calls around it keep their cache; docs/performance.md). Its sums are in
-    another order than numpy's, so the two differ in the last bits: a controller uses one of
-    them for all its steps (its ``compile`` option).
+    and ``shift``, summing each product as it is made (no product matrix: 4.7 against 11 us
+    a step on the dual tank, docs/performance.md). Z (n, m) of any strides, H (m, 1 + n_g)
+    with contiguous rows (C order), margin and shift separate, writable, C-contiguous
+    float64 arrays of n. Its sums are in another order than numpy's, so the two differ in
+    the last bits: a controller uses one of them for all its steps (its ``tube_kernel``).
     """
-    if not compile:
+    if not use:
         return None
-    module = compiled_extension("control/tube_kernel.c")
+    module = compiled_extension(_KERNEL)
     return None if module is None else module.terms
 
 

@@ -16,6 +16,8 @@
 #include <Python.h>
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <string.h>
 
 typedef struct {
     Py_ssize_t n_rows, n_h, n_g;
@@ -44,22 +46,27 @@ row_terms(const terms_t *t, Py_ssize_t i, Py_ssize_t j0, double lanes_sum)
     t->shift[i] = c;
 }
 
+/* one row by the plain path: its lanes of four, then row_terms (inlined into the vector path
+ * too, for the rows left over from its tiles of four) */
+static inline __attribute__((always_inline)) void
+row_plain(const terms_t *t, Py_ssize_t i, Py_ssize_t nb)
+{
+    const double *z = t->Z + i * t->zr, *G = t->H + 1;
+    double a[4] = {0.0, 0.0, 0.0, 0.0};
+    for (Py_ssize_t j = 0; j < nb; j += 4)
+        for (int l = 0; l < 4; ++l) {
+            double q = 0.0;
+            for (Py_ssize_t d = 0; d < t->n_h; ++d)
+                q = fma(z[d * t->zc], G[d * t->hr + j + l], q);
+            a[l] += fabs(q);
+        }
+    row_terms(t, i, nb, (a[0] + a[1]) + (a[2] + a[3]));
+}
+
 static void kernel_plain(const terms_t *t)
 {
-    Py_ssize_t nb = t->n_g / 4 * 4;
-    const double *G = t->H + 1;
-    for (Py_ssize_t i = 0; i < t->n_rows; ++i) {
-        const double *z = t->Z + i * t->zr;
-        double a[4] = {0.0, 0.0, 0.0, 0.0};
-        for (Py_ssize_t j = 0; j < nb; j += 4)
-            for (int l = 0; l < 4; ++l) {
-                double q = 0.0;
-                for (Py_ssize_t d = 0; d < t->n_h; ++d)
-                    q = fma(z[d * t->zc], G[d * t->hr + j + l], q);
-                a[l] += fabs(q);
-            }
-        row_terms(t, i, nb, (a[0] + a[1]) + (a[2] + a[3]));
-    }
+    for (Py_ssize_t i = 0; i < t->n_rows; ++i)
+        row_plain(t, i, t->n_g / 4 * 4);
 }
 
 #if defined(__x86_64__) && defined(__GNUC__)
@@ -128,76 +135,120 @@ static void kernel_avx2(const terms_t *t)
         for (int r = 0; r < 4; ++r)
             row_terms(t, i + r, nb, (a[r][0] + a[r][1]) + (a[r][2] + a[r][3]));
     }
-    for (; i < t->n_rows; ++i) {  /* the rows left over: the plain path's sums */
-        const double *z = t->Z + i * t->zr;
-        double a[4] = {0.0, 0.0, 0.0, 0.0};
-        for (Py_ssize_t j = 0; j < nb; j += 4)
-            for (int l = 0; l < 4; ++l) {
-                double q = 0.0;
-                for (Py_ssize_t d = 0; d < t->n_h; ++d)
-                    q = fma(z[d * t->zc], G[d * t->hr + j + l], q);
-                a[l] += fabs(q);
-            }
-        row_terms(t, i, nb, (a[0] + a[1]) + (a[2] + a[3]));
-    }
+    for (; i < t->n_rows; ++i)  /* the rows left over: the plain path's */
+        row_plain(t, i, nb);
 }
 #endif
 
 static int use_avx2 = 0;
 
-static int get(PyObject *obj, Py_buffer *view, int flags, int ndim, const char *name)
+static const char *FIELDS[4] = {"Z", "H", "margin", "shift"};
+
+/* a native float64 array's buffer, or a one-line error naming the field and what it got */
+static int get(PyObject *obj, Py_buffer *view, int i)
 {
-    if (PyObject_GetBuffer(obj, view, flags | PyBUF_FORMAT) < 0)
+    int ndim = i < 2 ? 2 : 1, out = i >= 2;
+    int flags = PyBUF_FORMAT | (out ? PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE : PyBUF_STRIDES);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyObject *type, *value, *tb;
+        PyErr_Fetch(&type, &value, &tb);
+        PyErr_Format(PyExc_TypeError, "tube_kernel.terms: %s (%s) is not usable: %S; "
+                     "expected a %s%d-d float64 array", FIELDS[i], Py_TYPE(obj)->tp_name,
+                     value ? value : Py_None, out ? "writable C-contiguous " : "", ndim);
+        Py_XDECREF(type);
+        Py_XDECREF(value);
+        Py_XDECREF(tb);
         return -1;
-    if (view->ndim != ndim || view->itemsize != sizeof(double) || view->format == NULL
-            || strcmp(view->format, "d") != 0) {
-        PyErr_Format(PyExc_TypeError, "tube_kernel.terms: %s must be a %d-d float64 array",
-                     name, ndim);
+    }
+    const char *f = view->format ? view->format : "B";
+    int native = strcmp(f, "d") == 0 || strcmp(f, "@d") == 0 || strcmp(f, "=d") == 0
+#if PY_LITTLE_ENDIAN
+        || strcmp(f, "<d") == 0
+#else
+        || strcmp(f, ">d") == 0
+#endif
+        ;
+    if (view->ndim != ndim || !native || view->itemsize != sizeof(double)
+            || (uintptr_t)view->buf % _Alignof(double)) {
+        PyErr_Format(PyExc_TypeError, "tube_kernel.terms: %s is a %d-d array of format '%s'"
+                     "%s; expected a %d-d float64 array (native byte order, aligned)",
+                     FIELDS[i], view->ndim, f,
+                     (uintptr_t)view->buf % _Alignof(double) ? " at an unaligned address" : "",
+                     ndim);
         PyBuffer_Release(view);
         return -1;
     }
     return 0;
 }
 
-static PyObject *call(PyObject *const *args, Py_ssize_t nargs, int vector)
+/* the bytes an array's buffer spans, [lo, hi) */
+static void span(const Py_buffer *v, char **lo, char **hi)
 {
-    if (nargs != 4) {
-        PyErr_SetString(PyExc_TypeError,
-                        "tube_kernel.terms: expected 4 arguments (Z, H, margin, shift)");
-        return NULL;
+    char *a = v->buf, *b = v->buf;
+    for (int k = 0; k < v->ndim; ++k) {
+        if (v->shape[k] == 0) {
+            *lo = *hi = v->buf;
+            return;
+        }
+        Py_ssize_t step = (v->shape[k] - 1) * (v->strides ? v->strides[k] : v->itemsize);
+        if (step < 0)
+            a += step;
+        else
+            b += step;
     }
-    Py_buffer bz, bh, bm, bs;
-    if (get(args[0], &bz, PyBUF_STRIDES, 2, "Z") < 0)
-        return NULL;
-    if (get(args[1], &bh, PyBUF_STRIDES, 2, "H") < 0) {
-        PyBuffer_Release(&bz);
-        return NULL;
+    *lo = a;
+    *hi = b + v->itemsize;
+}
+
+static int check(Py_buffer *b)
+{
+    const Py_ssize_t D = sizeof(double);
+    const Py_buffer *Z = &b[0], *H = &b[1];
+    if (Z->shape[1] != H->shape[0] || H->shape[1] < 1) {
+        PyErr_Format(PyExc_ValueError, "tube_kernel.terms: H has shape (%zd, %zd) for Z of "
+                     "shape (%zd, %zd); expected (%zd, 1 + n_g)", H->shape[0], H->shape[1],
+                     Z->shape[0], Z->shape[1], Z->shape[1]);
+        return -1;
     }
-    if (get(args[2], &bm, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 1, "margin") < 0) {
-        PyBuffer_Release(&bz);
-        PyBuffer_Release(&bh);
-        return NULL;
+    if (H->shape[1] > 1 && H->strides[1] != D) {
+        PyErr_Format(PyExc_ValueError, "tube_kernel.terms: H's columns are %zd bytes apart; "
+                     "expected contiguous rows (%zd bytes: a C-ordered H)", H->strides[1], D);
+        return -1;
     }
-    if (get(args[3], &bs, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 1, "shift") < 0) {
-        PyBuffer_Release(&bz);
-        PyBuffer_Release(&bh);
-        PyBuffer_Release(&bm);
-        return NULL;
+    if (Z->strides[0] % D || Z->strides[1] % D || H->strides[0] % D) {
+        PyErr_Format(PyExc_ValueError, "tube_kernel.terms: strides Z (%zd, %zd), H (%zd, .) "
+                     "bytes; expected multiples of %zd", Z->strides[0], Z->strides[1],
+                     H->strides[0], D);
+        return -1;
     }
-    PyObject *result = NULL;
-    Py_ssize_t D = sizeof(double);
-    if (bz.shape[1] != bh.shape[0] || bh.shape[1] < 1 || bh.strides[1] != D
-            || bm.shape[0] != bz.shape[0] || bs.shape[0] != bz.shape[0]
-            || bz.strides[0] % D || bz.strides[1] % D || bh.strides[0] % D) {
-        PyErr_Format(PyExc_ValueError,
-                     "tube_kernel.terms: Z (%zd, %zd), H (%zd, %zd), margin (%zd,), shift "
-                     "(%zd,): expected Z (n, m), H (m, 1 + n_g) with contiguous rows, "
-                     "margin and shift (n,)", bz.shape[0], bz.shape[1], bh.shape[0],
-                     bh.shape[1], bm.shape[0], bs.shape[0]);
-        goto done;
-    }
-    terms_t t = {bz.shape[0], bz.shape[1], bh.shape[1] - 1, bz.strides[0] / D,
-                 bz.strides[1] / D, bh.strides[0] / D, bz.buf, bh.buf, bm.buf, bs.buf};
+    for (int i = 2; i < 4; ++i)
+        if (b[i].shape[0] != Z->shape[0]) {
+            PyErr_Format(PyExc_ValueError, "tube_kernel.terms: %s has length %zd; expected "
+                         "%zd (Z's rows)", FIELDS[i], b[i].shape[0], Z->shape[0]);
+            return -1;
+        }
+    for (int i = 2; i < 4; ++i)  /* an output must not share memory with another array */
+        for (int k = 0; k < 4; ++k) {
+            char *lo_i, *hi_i, *lo_k, *hi_k;
+            if (k == i || (k > i && k >= 2))
+                continue;
+            span(&b[i], &lo_i, &hi_i);
+            span(&b[k], &lo_k, &hi_k);
+            if (lo_i < hi_k && lo_k < hi_i) {
+                PyErr_Format(PyExc_ValueError, "tube_kernel.terms: %s overlaps %s in memory; "
+                             "expected separate arrays", FIELDS[i], FIELDS[k]);
+                return -1;
+            }
+        }
+    return 0;
+}
+
+static void run(const Py_buffer *b, int vector)
+{
+    const Py_ssize_t D = sizeof(double);
+    terms_t t = {b[0].shape[0], b[0].shape[1], b[1].shape[1] - 1, b[0].strides[0] / D,
+                 b[0].strides[1] / D, b[1].strides[0] / D, b[0].buf, b[1].buf, b[2].buf,
+                 b[3].buf};
     Py_BEGIN_ALLOW_THREADS
 #ifdef HAVE_AVX2_PATH
     if (vector && use_avx2)
@@ -205,16 +256,28 @@ static PyObject *call(PyObject *const *args, Py_ssize_t nargs, int vector)
     else
 #endif
         kernel_plain(&t);
+    (void)vector;
     Py_END_ALLOW_THREADS
-    result = Py_NewRef(Py_None);
-done:
-    PyBuffer_Release(&bz);
-    PyBuffer_Release(&bh);
-    PyBuffer_Release(&bm);
-    PyBuffer_Release(&bs);
-    return result;
 }
 
+static PyObject *call(PyObject *const *args, Py_ssize_t nargs, int vector)
+{
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "tube_kernel.terms: %zd arguments given; expected 4 "
+                     "(Z, H, margin, shift)", nargs);
+        return NULL;
+    }
+    Py_buffer b[4];
+    int got = 0;
+    while (got < 4 && get(args[got], &b[got], got) == 0)
+        ++got;
+    int ok = got == 4 && check(b) == 0;
+    if (ok)
+        run(b, vector);
+    for (int i = 0; i < got; ++i)
+        PyBuffer_Release(&b[i]);
+    return ok ? Py_NewRef(Py_None) : NULL;
+}
 
 static PyObject *terms(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {

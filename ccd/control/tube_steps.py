@@ -1,4 +1,4 @@
-"""Robust-MPC steps with the mission tube: two compiled calls a step, the tube in numpy between.
+"""Robust-MPC steps with the mission tube: two compiled calls a step, the tube's terms between.
 
 The mission tube (``tube="mission"``) tightens every row by ||Z_e G + Z_u G_u||_1 over
 generators that grow by n_d a step and are kept exactly (``ccd.control.tube``), so it cannot
@@ -9,9 +9,9 @@ compiled calls with nothing but the tube between them:
 
 1. the fused call at x_k (``ccd.control.fused``: linearisation, gain, rows, and the tube's
    maps [Z_e Z_u], [A + B K; K], E w_c and E diag(w_r));
-2. the tube's margin and shift (``ccd.control.tube.tube_terms``'s: the compiled kernel of
-   ``ccd.control.tube.terms_kernel`` when compiling, else numpy; the step-by-step path's own
-   choice, so the same bits);
+2. the tube's margin and shift (``ccd.control.tube.tube_terms``: the compiled kernel or
+   numpy, as the controller's ``tube_kernel`` says, the step-by-step path's own choice, so
+   the same bits);
 3. one MX call that adds them to the bounds, poses and solves the QP (DAQP inside the call),
    checks the step as the step-by-step path would (``ccd.control.unrolled.qp_and_plant``) and
    steps the nominal plant; its inputs are bound to the fused call's output buffer (no copy);
@@ -19,7 +19,7 @@ compiled calls with nothing but the tube between them:
    that add generators, the curvature box when asked).
 
 The step-by-step path's Python around each step (argument checks, outcome and state objects,
-numpy sums) is not run. Steps stop at the first one the in-call checks do not accept, which
+the bounds' sums) is not run. Steps stop at the first one the in-call checks do not accept, which
 the controller's step then takes itself, from the tube before it: the accepted steps are that
 path's numbers bit for bit (the same functions on the same inputs; tests/test_rmpc.py), as for
 the unrolled horizon tube.
@@ -74,11 +74,14 @@ class TubeSteps:
         (n_x, n_u, n_d, n_p, horizon).
     compile : bool
         Compile the solution check to C (``ccd.compile``).
+    tube_kernel : bool
+        The margins by the compiled kernel (``ccd.control.tube.terms_kernel``), as the
+        controller's step computes them.
     """
 
     def __init__(self, fused: FusedStep, qp_fn: ca.Function, H: np.ndarray,
                  plant_flat: ca.Function, row_scale: np.ndarray, sizes: tuple,
-                 compile: bool) -> None:
+                 compile: bool, tube_kernel: bool) -> None:
         n, m, nd, n_p, _ = sizes
         n_rows, n_var = fused.n_rows, fused.n_var
         seg = {name: ca.MX.sym(name, fused.flat_output(name).size) for name in _FROM_FUSED}
@@ -96,7 +99,7 @@ class TubeSteps:
                                               check_function(n_rows, n_var, compile), tol,
                                               plant_flat, (x, u, d, p))
         self.fn = ca.Function("rmpc_tube_step", inputs, [x_next, u_next, c0, ok])
-        self.fused, self.sizes, self.compile = fused, sizes, compile
+        self.fused, self.sizes, self.tube_kernel = fused, sizes, tube_kernel
         # zero-copy buffers: the fused call's outputs are this call's first inputs
         self._buf, self._trigger = self.fn.buffer()
         # and its x, u_prev and p are the fused call's inputs
@@ -143,9 +146,10 @@ class TubeSteps:
         v_x[:, 0], v_u[:, 0] = x, u_prev
         # scratch for the margin's product, the size of the run's last tube, used by every step
         # (the same memory each step: it stays in the cache)
-        kernel = terms_kernel(self.compile)
+        kernel = terms_kernel(self.tube_kernel)
         most = tube.H.shape[1] + L * (EW.shape[1] + n)  # n_d loads and a box a step, at most
         work = None if kernel else (np.empty(most * Z.shape[0]), np.ones(most))
+        terms = (v_margin, v_shift)
         rows_at = None
         j = 0
         for j in range(L):
@@ -156,10 +160,8 @@ class TubeSteps:
             trigger_fused()
             if tube.H.shape[1] == 1:  # the deployed loop's start: no deviation yet
                 v_margin[:] = v_shift[:] = 0.0
-            elif kernel is not None:
-                kernel(Z, tube.H, v_margin, v_shift)
             else:
-                tube_terms(Z, tube, (v_margin, v_shift), work)
+                tube_terms(Z, tube, terms, work, kernel)
             v_d[:] = D[j]
             self._trigger()
             if not o_ok[0]:

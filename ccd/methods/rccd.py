@@ -38,6 +38,7 @@ import numpy as np
 from ccd import signals
 from ccd.control.protocol import CONTROLLERS, ControllerOptions
 from ccd.control.rmpc import RMPCOptions, resolve_compile
+from ccd.control.rmpc_options import resolve_tube_kernel
 from ccd.errors import ProblemDefinitionError, unknown_name
 from ccd.methods import finish, register_method
 from ccd.methods.evaluation import decision_bounds
@@ -154,7 +155,7 @@ class RCCDOptions(Options):
     ALIASES: ClassVar[dict[str, str]] = {
         **{name: f"controller.{name}" for name in (
             "horizon", "tube", "solver", "bryson", "lqr_q", "lqr_r", "cost_r", "curvature",
-            "backoff", "compile", "check_tol", "linearization", "output_cost")},
+            "backoff", "compile", "tube_kernel", "check_tol", "linearization", "output_cost")},
         "max_evals": "search.max_evals", "seed": "search.seed",
         "block_size": "search.block_size", "frame": "search.frame",
         "min_frame": "search.min_frame", "nomad": "search.params",
@@ -255,6 +256,8 @@ class RCCDOptions(Options):
         out["calibrate"] = self.calibrate_rounds
         if "compile" in out["controller"]:
             out["controller"]["compile"] = resolve_compile(self.controller.compile)
+        if "tube_kernel" in out["controller"]:
+            out["controller"]["tube_kernel"] = resolve_tube_kernel(self.controller)
         if not isinstance(self.start, str):
             out["start"] = (f"{self.start.method} result" if isinstance(self.start, Result)
                             else "decision vector")
@@ -265,13 +268,17 @@ class RCCDOptions(Options):
     def for_workers(self) -> RCCDOptions:
         """Return what a worker's evaluator needs of these options (``ccd.parallel``).
 
-        No start, executor, checkpoint or progress, and ``compile`` resolved here, so that
-        every worker evaluates as this process does.
+        No start, executor, checkpoint or progress, and ``compile`` and ``tube_kernel``
+        resolved here, so that every worker evaluates as this process does (a worker that
+        cannot have the margin kernel this process has raises, rather than compute other bits).
         """
         controller = self.controller
         if hasattr(controller, "compile"):
             controller = dataclasses.replace(controller,
                                              compile=resolve_compile(controller.compile))
+        if hasattr(controller, "tube_kernel"):
+            controller = dataclasses.replace(controller,
+                                             tube_kernel=resolve_tube_kernel(controller))
         return dataclasses.replace(self, controller=controller, start="midpoint",
                                    executor=None, workers=None, checkpoint=None, resume=None,
                                    progress=False)
