@@ -31,6 +31,7 @@ import logging
 import os
 import shutil
 import subprocess
+import sys
 import sysconfig
 import tempfile
 import threading
@@ -192,10 +193,14 @@ def _extension(source: str) -> ModuleType | None:
         symbol = f"{Path(source).stem}_{key}"
         path = Path(__file__).parent / source
 
+        includes = dict.fromkeys([include, sysconfig.get_paths()["platinclude"]])
+        # macOS links an extension's Python symbols when the interpreter loads it
+        link = ["-undefined", "dynamic_lookup"] if sys.platform == "darwin" else []
+
         def build(out: Path) -> None:
-            _run_compiler([cc, "-O2", "-shared", "-fPIC", f"-I{include}",
+            _run_compiler([cc, "-O2", "-shared", "-fPIC", *(f"-I{i}" for i in includes),
                            f"-DMODULE_SYMBOL={symbol}", f'-DMODULE_NAME="{symbol}"', str(path),
-                           "-o", str(out), "-lm"])
+                           "-o", str(out), *link, "-lm"])
         so, built = _in_cache(_cache_dir() / f"{symbol}{suffix}", build)
         if built:
             log.info("compiled %s to %s", source, so)
