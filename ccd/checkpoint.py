@@ -46,6 +46,15 @@ IGNORED_OPTIONS = ("search.max_evals", "calibrate_evals", "workers", "progress",
                    "checkpoint_every", "resume", "on_failure")
 
 
+# Options added since checkpoints were first written, with the value the runs before them had
+# (a checkpoint without the key resumes as that value): the mission tube's margins were
+# numpy's before the compiled kernel.
+ADDED_OPTIONS = {"controller.tube_kernel": False}
+# why an option may differ without the user having changed it
+_HINTS = {"controller.tube_kernel": "; its default follows compile and what this machine can "
+                                    "build: set tube_kernel to the checkpoint's value"}
+
+
 def problem_digest(problem) -> str:
     """SHA-256 of a problem's names, units, bounds, W, profiles, dt and n_steps."""
     from ccd.result import ProblemSummary
@@ -215,12 +224,15 @@ class Journal:
         old, new = doc.get("options"), header["options"]
         if not isinstance(old, dict):
             raise CCDError(f"checkpoint {str(path)!r}: field options is missing.")
+        old = {**{k: v for k, v in ADDED_OPTIONS.items() if k in new}, **old}
         for key in sorted(set(old) | set(new)):
             if old.get(key) != new.get(key):
+                hint = _HINTS.get(key, "")
                 raise ProblemDefinitionError(
                     f"checkpoint {str(path)!r} was written with option {key} = "
                     f"{old.get(key)!r}; this run has {new.get(key)!r} (only "
-                    f"{', '.join(IGNORED_OPTIONS[:3])} and the like may change on resume).")
+                    f"{', '.join(IGNORED_OPTIONS[:3])} and the like may change on resume"
+                    f"{hint}).")
         segments = doc.get("segments")
         if not isinstance(segments, list) or not all(
                 isinstance(s, dict) and isinstance(s.get("evaluations"), list)

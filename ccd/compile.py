@@ -24,6 +24,7 @@ and the effective value is recorded in a result's ``stats["options"]``
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -80,6 +81,19 @@ def _fsync(path: Path) -> None:
         os.fsync(f.fileno())
 
 
+def _elf_whole(path: Path) -> bool:
+    """Whether an ELF shared library holds all its bytes (its section table ends it)."""
+    with open(path, "rb") as f:
+        head = f.read(64)
+        size = os.fstat(f.fileno()).st_size
+    if len(head) < 64 or head[:4] != b"\x7fELF" or head[4] != 2:  # ELF, 64-bit
+        return False
+    order = "little" if head[5] == 1 else "big"
+    table = int.from_bytes(head[0x28:0x30], order)
+    entry, count = int.from_bytes(head[0x3A:0x3C], order), int.from_bytes(head[0x3C:0x3E], order)
+    return 0 < table and table + entry * count <= size
+
+
 def _in_cache(so: Path, build: Callable[[Path], None]) -> tuple[Path, bool]:
     """Return the library ``so`` of the cache, built by ``build(path)`` if it is not there whole.
 
@@ -87,22 +101,44 @@ def _in_cache(so: Path, build: Callable[[Path], None]) -> tuple[Path, bool]:
     bytes. A library cut short (a power loss before the disk had it, a partial copy of a
     cache) would otherwise be loaded and crash the process (a bus error) instead of failing.
     Both files are built under temporary names in the cache's directory, synced, then renamed
-    (parallel workers and later runs see them whole or not at all). Also returns whether it
-    was built now.
+    (parallel workers and later runs see them whole or not at all). A library from before the
+    digests (none beside it) is kept if it is a whole ELF file (its digest is written then,
+    where the cache is writable). Also returns whether it was built now.
     """
     side = so.with_name(so.name + ".sha256")
-    if so.exists() and side.exists() and side.read_text().strip() == _digest(so):
-        return so, False
+    if so.exists():
+        digest = _digest(so).encode()
+        if side.exists():
+            if side.read_bytes().strip() == digest:
+                return so, False
+            log.warning("%s does not match its digest (cut short?): built again", so.name)
+        elif _elf_whole(so):  # a cache from before the digests
+            with contextlib.suppress(OSError):
+                _write_whole(side, digest + b"\n")
+            return so, False
     so.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-        out, out_side = Path(tmp) / so.name, Path(tmp) / side.name
+        out = Path(tmp) / so.name
         build(out)
         _fsync(out)
-        out_side.write_text(_digest(out) + "\n")
-        _fsync(out_side)
         os.replace(out, so)
-        os.replace(out_side, side)
+        _write_whole(side, _digest(so).encode() + b"\n")
     return so, True
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` under a temporary name, synced, then renamed."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def _run_compiler(argv: list[str]) -> None:
@@ -152,7 +188,7 @@ def compiled(fn: ca.Function) -> ca.Function:
 # How a C source of ccd becomes a CPython extension (part of its cache key, with the source,
 # the interpreter's ABI tag and header path): gcc -O2, the vector paths chosen at run time by
 # the sources themselves (no -march: a cache may be shared by machines of different CPUs).
-EXTENSION_RECIPE = b"ext;-O2"
+EXTENSION_RECIPE = b"ext;-O2;platinclude;darwin-dynamic-lookup"
 _EXTENSION_LOCK = threading.Lock()  # threads of one process build and load a module once
 
 

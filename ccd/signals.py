@@ -122,7 +122,7 @@ def polled() -> Iterator[None]:
 
 def check() -> None:
     """Raise KeyboardInterrupt if a stop request was received inside :func:`interruptible`."""
-    if _state["interruptible"] and _state["received"]:
+    if _state["interruptible"] and _state["depth"] and _state["received"]:
         raise KeyboardInterrupt(_state["received"][0])
 
 

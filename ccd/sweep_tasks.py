@@ -59,7 +59,6 @@ def _run(recipe, method: str, module: str, options: dict, draws: int, seed: int,
 
 def _loop(ex, todo, draws, seed, out, write, bar, recipe_of, signals) -> str | None:
     """Submit the runs, then record each as it comes back; return the signal that stopped."""
-    in_process = ex.kind == "local" and ex.workers == 1
     futures = {}
     stopped = None
     with signals.handled():
@@ -74,11 +73,10 @@ def _loop(ex, todo, draws, seed, out, write, bar, recipe_of, signals) -> str | N
             write()
             pending = list(futures)
             while pending and not signals.requested():
-                if in_process:  # the run handles a signal itself: best design so far
-                    done = ex.wait(pending, _WAIT_S)
-                else:
-                    with signals.interruptible():
-                        done = ex.wait(pending, _WAIT_S)
+                # a signal is looked for between two waits of _WAIT_S (in process, the run
+                # handles it itself: its best design so far); a wait is not interrupted, so
+                # that a task being started is always one that cancel() can find and end
+                done = ex.wait(pending, _WAIT_S)
                 for fut in done:
                     pending.remove(fut)
                     _record(fut, *futures[fut], out)

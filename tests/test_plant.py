@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -131,14 +133,29 @@ def test_a_library_cut_short_in_the_cache_is_rebuilt_not_loaded(tmp_path, monkey
     (so,) = tmp_path.glob("*.so")
     whole = so.read_bytes()
     assert (tmp_path / (so.name + ".sha256")).read_text().strip() == cc._digest(so)
-    so.write_bytes(whole[:3000])  # cut short
+    def put(path, data):  # a new file (this process maps the old one: never write into it)
+        (tmp_path / "new").write_bytes(data)
+        os.replace(tmp_path / "new", path)
+    put(so, whole[:3000])  # cut short
     x = np.array([0.3, 0.1, 47.0, 35.0, 30.0])
     args = (x, np.array([0.003, 0.15]), PROBLEM.d_nominal[0], np.array([5.0, 5.0, 25.0, 4.5]))
     again = cc.compiled(maps["F"])
     assert so.read_bytes() == whole or cc._digest(so) == (
         tmp_path / (so.name + ".sha256")).read_text().strip()
     assert np.array_equal(np.array(again(*args)), np.array(maps["F"](*args)))
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith("tmp")]  # no leftovers
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(("tmp", ".tmp"))]
+    side = tmp_path / (so.name + ".sha256")
+    build = so.stat().st_mtime_ns
+    side.unlink()  # a cache from before the digests: a whole library is kept, its digest added
+    cc.compiled(maps["F"])
+    assert so.stat().st_mtime_ns == build and side.read_text().strip() == cc._digest(so)
+    side.unlink()
+    put(so, whole[:3000])  # ... and one cut short is built again
+    cc.compiled(maps["F"])
+    assert so.read_bytes() == whole or side.read_text().strip() == cc._digest(so)
+    put(side, b"\xff\xfe not a digest")  # a damaged digest: built again, no crash
+    cc.compiled(maps["F"])
+    assert side.read_text().strip() == cc._digest(so)
     # ccd's own C: a source that is not there is a warning and numpy, not an exception
     monkeypatch.setattr(logging.getLogger("ccd"), "propagate", True)
     assert cc.compiled_extension("control/no_such_kernel.c") is None

@@ -440,6 +440,20 @@ def test_a_checkpoint_of_other_options_or_another_problem_is_refused(tmp_path, m
     (tmp_path / "bad.ckpt").write_text("{ no")
     with pytest.raises(ccd.CCDError, match="not a readable checkpoint"):
         ccd.solve(msd, method="rccd", max_evals=8, resume=str(tmp_path / "bad.ckpt"), **FAST)
+    # written before the option tube_kernel (no such key): its runs had numpy's margins
+    doc = json.loads(ck.read_text())
+    assert doc["options"].pop("controller.tube_kernel") is False  # the horizon tube: none
+    (tmp_path / "old.ckpt").write_text(json.dumps(doc))
+    resumed = ccd.solve(msd, method="rccd", max_evals=8, resume=str(tmp_path / "old.ckpt"),
+                        **FAST)
+    assert resumed.stats["checkpoint"]["replayed"] == 8
+    mission = tmp_path / "mission.ckpt"
+    ccd.solve(msd, method="rccd", max_evals=8, checkpoint=str(mission), tube="mission",
+              calibrate=0, **FAST)
+    if json.loads(mission.read_text())["options"]["controller.tube_kernel"]:  # (AVX2 here)
+        with pytest.raises(ProblemDefinitionError, match="its default follows compile"):
+            ccd.solve(msd, method="rccd", max_evals=8, resume=str(mission), tube="mission",
+                      calibrate=0, tube_kernel=False, **FAST)
 
 
 def test_sigterm_during_rccd_saves_an_interrupted_design(tmp_path):
@@ -534,3 +548,34 @@ def test_a_polled_wait_takes_a_signal_at_its_next_look_not_inside_a_finalizer(mo
         else:  # what the pool's wait did before: the finalizer swallows it
             assert len(ignored) == 1 and ignored[0].exc_type is KeyboardInterrupt
             assert raised == "SIGTERM"  # (check() still finds the request)
+
+
+def test_a_worker_s_error_ends_the_run_with_that_error_not_a_crash(tmp_path):
+    """An exception raised while NOMAD waits for a block (a worker that refuses the options
+    it is given, here tube_kernel on a machine that cannot build it) must not cross NOMAD's
+    C++ callback, where it crashed the process (a segfault) or hung it: the search stops and
+    ccd.solve raises it."""
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import threading, concurrent.futures as cf\n"
+        "import ccd, ccd.control.rmpc as rmpc\n"
+        "from ccd.errors import CCDError\n"
+        "real = rmpc.resolve_tube_kernel\n"
+        "def refused(options):\n"
+        "    if threading.current_thread() is not threading.main_thread() and "
+        "options.tube_kernel:\n"
+        "        raise CCDError('option tube_kernel = True, but on worker (simulated)')\n"
+        "    return real(options)\n"
+        "rmpc.resolve_tube_kernel = refused\n"
+        "with cf.ThreadPoolExecutor(2) as pool:\n"
+        "    try:\n"
+        "        ccd.solve(ccd.problems.get('dual_tank'), method='rccd', tube='mission',\n"
+        "                  tube_kernel=True, max_evals=4, start='midpoint', calibrate=0,\n"
+        "                  executor=pool, progress=False)\n"
+        "    except CCDError as exc:\n"
+        "        print('raised:', exc)\n")
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "raised: option tube_kernel = True, but on worker (simulated)" in proc.stdout
+    assert "Exception ignored" not in proc.stderr, proc.stderr[-2000:]

@@ -290,8 +290,12 @@ def test_a_controller_keeps_to_its_tube_kernel_option(dual_tank, monkeypatch):
     assert all(r.feasible for r in runs.values())
     assert np.allclose(runs[None, True].x, runs[False, True].x, rtol=1e-9, atol=1e-12)
     assert not resolve_tube_kernel(RMPCOptions(tube="horizon", tube_kernel=True))
+    monkeypatch.setattr(tube_module, "kernel_status",
+                        lambda: pytest.fail("the kernel is built where compiling is off"))
+    assert not resolve_tube_kernel(RMPCOptions(tube="mission", compile=False))
     monkeypatch.setattr(tube_module, "kernel_status", lambda: "this CPU has no AVX2")
     assert not resolve_tube_kernel(RMPCOptions(tube="mission"))
     with pytest.raises(CCDError) as info:
         RobustMPC(dual_tank, RMPCOptions(tube="mission", tube_kernel=True))
-    assert "option tube_kernel = True, but this CPU has no AVX2" in str(info.value)
+    assert "option tube_kernel = True, but on " in str(info.value)
+    assert "this CPU has no AVX2" in str(info.value)

@@ -47,13 +47,17 @@ def resolve_tube_kernel(options: RMPCOptions) -> bool:
     """
     if options.tube != "mission" or options.tube_kernel is False:
         return False
+    if options.tube_kernel is None and not resolve_compile(options.compile):
+        return False  # (nothing is built where compiling is off)
     from ccd.control.tube import kernel_status
     status = kernel_status()
     if options.tube_kernel is None:
-        return status is None and resolve_compile(options.compile)
+        return status is None
     if status is not None:
-        raise CCDError(f"option tube_kernel = True, but {status}; expected a machine where "
-                       "it builds (or tube_kernel = False: numpy's margins)")
+        import socket
+        raise CCDError(f"option tube_kernel = True, but on {socket.gethostname()} {status}; "
+                       "expected a machine where it builds (a run's workers are given the "
+                       "value its client resolved; or tube_kernel = false: numpy's margins)")
     return True
 
 

@@ -75,8 +75,8 @@ class RCCDOptions(Options):
         The inner controller and its options (default: the robust MPC, ``RMPCOptions``;
         ``controller="name"`` picks another registered one). Dotted names reach its fields:
         ``controller.horizon=12``; the flat names ``horizon``, ``tube``, ``solver``,
-        ``bryson``, ``lqr_q``, ``lqr_r``, ``cost_r``, ``curvature``, ``backoff``, ``compile``
-        are aliases.
+        ``bryson``, ``lqr_q``, ``lqr_r``, ``cost_r``, ``curvature``, ``backoff``, ``compile``,
+        ``tube_kernel``, ``check_tol``, ``linearization``, ``output_cost`` are aliases.
     search : SearchOptions
         The outer search and its options (default NOMAD, ``NomadOptions``): ``search.max_evals``
         (aliases ``max_evals``), ``search.seed`` (``seed``), ``search.block_size``

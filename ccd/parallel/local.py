@@ -267,17 +267,23 @@ class LocalPool(Executor):
         recv, send = ctx.Pipe(duplex=False)
         fut.attempts += 1
         fut.proc = ctx.Process(target=_child, args=(send, fut.fn, fut.args), daemon=True)
-        fut.proc.start()
-        send.close()
         fut.conn = recv
-        self._running.append(fut)
+        self._running.append(fut)  # before it starts: _stop finds it whenever a stop comes
+        try:
+            fut.proc.start()
+        except BaseException:
+            self._running.remove(fut)
+            recv.close()
+            raise
+        finally:
+            send.close()
 
     def _stop(self, fut: LocalFuture) -> None:
         if fut in self._queue:
             self._queue.remove(fut)
         if fut in self._running:
             self._running.remove(fut)
-            if fut.proc is not None and fut.proc.exitcode is None:
+            if fut.proc is not None and fut.proc.pid is not None and fut.proc.exitcode is None:
                 fut.proc.kill()
                 fut.proc.join(_JOIN_S)
             if fut.conn is not None:

@@ -58,14 +58,20 @@ class Nomad:
         """Run NOMAD from ``start`` inside [lb, ub] for at most ``budget`` evaluations."""
         import PyNomad
         opt = self.options
-        stopped = []
+        stopped, raised = [], []
 
         def blackbox(block) -> list[bool]:
             points = []
             for i in range(block.size()):
                 x = block.get_x(i)
                 points.append(np.array([x.get_coord(j) for j in range(x.size())]))
-            results = None if stopped else evaluate_block(points)
+            try:
+                results = None if stopped else evaluate_block(points)
+            except BaseException as exc:  # re-raised after NOMAD returns
+                # an exception must not cross NOMAD's C++ callback (the process crashes or
+                # hangs there): the search is stopped, and it is raised once NOMAD is out
+                raised.append(exc)
+                results = None
             if results is None:
                 stopped.append(True)
                 for i in range(block.size()):
@@ -102,6 +108,8 @@ class Nomad:
         PyNomad.setSeed(seed)
         out = PyNomad.optimize(blackbox, list(map(float, start)), list(map(float, lb)),
                                list(map(float, ub)), params)
+        if raised:
+            raise raised[0]
         reason = str(out.get("stop_reason", ""))
         return SearchOutcome(
             stop_reason=reason,
