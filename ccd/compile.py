@@ -101,29 +101,66 @@ def _in_cache(so: Path, build: Callable[[Path], None]) -> tuple[Path, bool]:
     bytes. A library cut short (a power loss before the disk had it, a partial copy of a
     cache) would otherwise be loaded and crash the process (a bus error) instead of failing.
     Both files are built under temporary names in the cache's directory, synced, then renamed
-    (parallel workers and later runs see them whole or not at all). A library from before the
-    digests (none beside it) is kept if it is a whole ELF file (its digest is written then,
-    where the cache is writable). Also returns whether it was built now.
+    (parallel workers and later runs see them whole or not at all), one process at a time (a
+    lock file beside them). A library from before the digests (none beside it) is kept if it
+    is a whole ELF file (its digest is written then, where the cache is writable). Also
+    returns whether it was built now.
     """
-    side = so.with_name(so.name + ".sha256")
-    if so.exists():
-        digest = _digest(so).encode()
-        if side.exists():
-            if side.read_bytes().strip() == digest:
-                return so, False
-            log.warning("%s does not match its digest (cut short?): built again", so.name)
-        elif _elf_whole(so):  # a cache from before the digests
-            with contextlib.suppress(OSError):
-                _write_whole(side, digest + b"\n")
-            return so, False
+    if _whole(so):
+        return so, False
     so.parent.mkdir(parents=True, exist_ok=True)
+    # one process builds at a time (the others wait, then find it whole): parallel workers
+    # do not compile the same function each, nor pair one's library with another's digest
+    with _locked(so.with_name(so.name + ".lock")):
+        if _whole(so, warn=True):
+            return so, False
+        return _build(so, build), True
+
+
+def _whole(so: Path, warn: bool = False) -> bool:
+    """Whether ``so`` is in the cache whole (its digest matches, or an old cache's ELF file)."""
+    side = so.with_name(so.name + ".sha256")
+    if not so.exists():
+        return False
+    digest = _digest(so).encode()
+    if side.exists():
+        if side.read_bytes().strip() == digest:
+            return True
+        if warn:
+            log.warning("%s does not match its digest (cut short?): built again", so.name)
+        return False
+    if _elf_whole(so):  # a cache from before the digests: adopted
+        with contextlib.suppress(OSError):
+            _write_whole(side, digest + b"\n")
+        return True
+    return False
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """Hold an exclusive lock on ``path`` (created; no lock where fcntl is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: builds may overlap (each is still written whole)
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _build(so: Path, build: Callable[[Path], None]) -> Path:
+    side = so.with_name(so.name + ".sha256")
     with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
         out = Path(tmp) / so.name
         build(out)
         _fsync(out)
         os.replace(out, so)
         _write_whole(side, _digest(so).encode() + b"\n")
-    return so, True
+    return so
 
 
 def _write_whole(path: Path, data: bytes) -> None:

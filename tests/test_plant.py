@@ -183,7 +183,9 @@ def test_threads_that_ask_for_an_extension_at_once_get_one_module(tmp_path, monk
         if modules[0] is None:
             pytest.skip("no Python headers")
         assert all(m is modules[0] for m in modules)
-        assert len(list(tmp_path.glob("tube_kernel_*"))) == 2  # the module and its digest
+        # the module, its digest and the lock its build held
+        assert sorted(p.suffix for p in tmp_path.glob("tube_kernel_*")) == [".lock", ".sha256",
+                                                                             ".so"]
     finally:
         cc._extension.cache_clear()
 
