@@ -259,13 +259,11 @@ def _extension(source: str) -> ModuleType | None:
         log.warning("no Python headers (%s/Python.h): %s runs in numpy", include, source)
         return None
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    path = Path(__file__).parent / source
     try:
-        text = (Path(__file__).parent / source).read_bytes()
         key = hashlib.sha256(EXTENSION_RECIPE + suffix.encode() + include.encode()
-                             + text).hexdigest()[:20]
-        symbol = f"{Path(source).stem}_{key}"
-        path = Path(__file__).parent / source
-
+                             + path.read_bytes()).hexdigest()[:20]
+        symbol = f"{path.stem}_{key}"
         includes = dict.fromkeys([include, sysconfig.get_paths()["platinclude"]])
         # macOS links an extension's Python symbols when the interpreter loads it
         link = ["-undefined", "dynamic_lookup"] if sys.platform == "darwin" else []

@@ -290,6 +290,10 @@ def test_a_controller_keeps_to_its_tube_kernel_option(dual_tank, monkeypatch):
     assert all(r.feasible for r in runs.values())
     assert np.allclose(runs[None, True].x, runs[False, True].x, rtol=1e-9, atol=1e-12)
     assert not resolve_tube_kernel(RMPCOptions(tube="horizon", tube_kernel=True))
+    from ccd.errors import ProblemDefinitionError
+    with pytest.raises(ProblemDefinitionError,
+                       match=r"^option controller.tube_kernel = 'yes'; expected true or false"):
+        RCCDOptions.of(tube="mission", tube_kernel="yes")
     monkeypatch.setattr(tube_module, "kernel_status",
                         lambda: pytest.fail("the kernel is built where compiling is off"))
     assert not resolve_tube_kernel(RMPCOptions(tube="mission", compile=False))

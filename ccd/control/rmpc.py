@@ -100,6 +100,7 @@ class RobustMPC:
         self.compile = resolve_compile(opt.compile)
         # the mission tube's margins: the compiled kernel (built here, before any step) or numpy
         self.tube_kernel = resolve_tube_kernel(opt)
+        self._terms = terms_kernel(self.tube_kernel)
         self.N = opt.horizon
         self.lin = Packed(self.plant.lin, compile=self.compile)
         self.F_step = Packed(self.plant.F, compile=self.compile)
@@ -248,8 +249,7 @@ class RobustMPC:
             lba, uba = fused.lba, fused.uba
             if state.tube is not None and state.tube.n_g:
                 # the tightened bounds are affine in the tube's margin and shift
-                t_margin, t_shift = tube_terms(fused.Z, state.tube,
-                                                kernel=terms_kernel(self.tube_kernel))
+                t_margin, t_shift = tube_terms(fused.Z, state.tube, kernel=self._terms)
                 lba = lba + (t_margin - t_shift) / self.rows.scale
                 uba = uba - (t_margin + t_shift) / self.rows.scale
             A, lba, uba, gap = self.qp.qp_rows(fused.a, lba, uba)
@@ -259,7 +259,7 @@ class RobustMPC:
             args = make_args()
             if state.tube is not None and state.tube.n_g:
                 t_margin, t_shift = tube_terms(np.hstack(self.qp.tube_maps(args)), state.tube,
-                                                kernel=terms_kernel(self.tube_kernel))
+                                                kernel=self._terms)
             A, lba, uba, gap = self.qp.tighten(args, n_active, terminal_step, self.rows.lb,
                                                self.rows.ub, t_margin, t_shift)
             H, g = self.qp.cost() if self.qp.variable_cost else (None, None)
@@ -348,7 +348,7 @@ class RobustMPC:
             fn = (UnrolledSteps(fused, qp_fn, qp.H, self.F_step.fn, sizes, self.compile)
                   if self._unrollable else
                   TubeSteps(fused, qp_fn, qp.H, self.F_step.fn, self.rows.scale, sizes,
-                            self.compile, self.tube_kernel))
+                            self.compile, self._terms))
             self._unrolled[dec.n_controllable] = fn
         if self._unrollable:
             return fn.run(self.problem, k, x, u_prev, previews, D, p, dec, self.rows,

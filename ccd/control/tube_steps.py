@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from ccd.control.fused import FusedStep
-from ccd.control.tube import Tube, terms_kernel, tube_terms
+from ccd.control.tube import Tube, tube_terms
 from ccd.control.unrolled import (
     StepBlock,
     active_rows,
@@ -74,14 +74,14 @@ class TubeSteps:
         (n_x, n_u, n_d, n_p, horizon).
     compile : bool
         Compile the solution check to C (``ccd.compile``).
-    tube_kernel : bool
-        The margins by the compiled kernel (``ccd.control.tube.terms_kernel``), as the
-        controller's step computes them.
+    kernel : callable or None
+        The margins' compiled kernel (``ccd.control.tube.terms_kernel``), or None for
+        numpy's: the controller's own, as its step computes them.
     """
 
     def __init__(self, fused: FusedStep, qp_fn: ca.Function, H: np.ndarray,
                  plant_flat: ca.Function, row_scale: np.ndarray, sizes: tuple,
-                 compile: bool, tube_kernel: bool) -> None:
+                 compile: bool, kernel: Callable | None) -> None:
         n, m, nd, n_p, _ = sizes
         n_rows, n_var = fused.n_rows, fused.n_var
         seg = {name: ca.MX.sym(name, fused.flat_output(name).size) for name in _FROM_FUSED}
@@ -99,7 +99,7 @@ class TubeSteps:
                                               check_function(n_rows, n_var, compile), tol,
                                               plant_flat, (x, u, d, p))
         self.fn = ca.Function("rmpc_tube_step", inputs, [x_next, u_next, c0, ok])
-        self.fused, self.sizes, self.tube_kernel = fused, sizes, tube_kernel
+        self.fused, self.sizes, self.kernel = fused, sizes, kernel
         # zero-copy buffers: the fused call's outputs are this call's first inputs
         self._buf, self._trigger = self.fn.buffer()
         # and its x, u_prev and p are the fused call's inputs
@@ -144,9 +144,9 @@ class TubeSteps:
         x_next, u, c = (np.empty((L, size)) for size in (n, m, m))
         Ks = np.empty((L, m, n))
         v_x[:, 0], v_u[:, 0] = x, u_prev
-        # scratch for the margin's product, the size of the run's last tube, used by every step
-        # (the same memory each step: it stays in the cache)
-        kernel = terms_kernel(self.tube_kernel)
+        kernel = self.kernel
+        # numpy's scratch for the margin's product, the size of the run's last tube, used by
+        # every step (the same memory each step: it stays in the cache)
         most = tube.H.shape[1] + L * (EW.shape[1] + n)  # n_d loads and a box a step, at most
         work = None if kernel else (np.empty(most * Z.shape[0]), np.ones(most))
         terms = (v_margin, v_shift)
